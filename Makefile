@@ -1,0 +1,45 @@
+# Self-documenting: every target with a "## " comment is listed by `make help`.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SAMPLE ?= sample
+PYTEST_ARGS ?=
+
+.DEFAULT_GOAL := help
+.PHONY: help install run test test-fast lint format bench clean
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml scripts/install.sh
+	@PYTHON=$(PYTHON) VENV=$(VENV) bash scripts/install.sh
+	@touch $(STAMP)
+
+install: $(STAMP) ## create .venv and install everything (idempotent; says what it does)
+
+run: $(STAMP) ## render the built-in synthetic suite and annotate it (the main job on sample data)
+	@test -f $(SAMPLE)/videos.txt || $(BIN)/annotate synth $(SAMPLE) --suite
+	$(BIN)/annotate run --stage all $(SAMPLE)/videos.txt --workdir $(SAMPLE)/work
+	$(BIN)/annotate status $(SAMPLE)/work
+
+test: $(STAMP) ## run the whole test suite (unit, real data, Ray)
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+test-fast: $(STAMP) ## tests without the slow and Ray ones
+	$(BIN)/python -m pytest -m "not slow and not ray" $(PYTEST_ARGS)
+
+lint: $(STAMP) ## ruff lint and format check
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP) ## ruff format and autofix
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: $(STAMP) ## print throughput / memory / accuracy figures (see benchmarks/)
+	$(BIN)/python benchmarks/run_all.py
+
+clean: ## remove the sample data and caches (keeps .venv)
+	rm -rf $(SAMPLE) .pytest_cache .ruff_cache

@@ -1,0 +1,50 @@
+"""The ``annotate`` command line. Each sub-command lives in ``annotate/commands/<name>.py`` and
+exposes ``add_parser(subparsers)``, which registers its parser and sets ``func(args) -> int``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from annotate.logging_setup import setup_logging
+
+#: Sub-command modules, in the order ``annotate --help`` lists them.
+COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval")
+
+
+class CLIError(Exception):
+    """A user error that the CLI reports in one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="annotate",
+        description="Turn videos and image folders into 3D reconstruction training labels.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        importlib.import_module(f"annotate.commands.{name}").add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(verbosity=-1 if args.quiet else args.verbose)
+    try:
+        return int(args.func(args) or 0)
+    except CLIError as exc:
+        logging.getLogger("annotate").error("%s", exc)
+        return 2
+    except KeyboardInterrupt:
+        logging.getLogger("annotate").warning("interrupted; rerun the same command to resume")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

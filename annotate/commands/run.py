@@ -1,0 +1,95 @@
+"""``annotate run``: run stages over an input list, resuming from the workdir's manifests."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+
+from annotate.inputs import InputListError, parse_list
+from annotate.pipeline import configured_pipeline, load_run_config, make_executor, select
+from annotate.runner.driver import Driver, WorkdirLocked, workdir_lock
+from stages.base import ConfigError
+from stages.registry import DAGError
+
+log = logging.getLogger("annotate.run")
+
+DEFAULT_WORKDIR = "annotate_work"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run pipeline stages over a list of videos / image folders",
+        description="Run stages over INPUT (a list file with one video or image folder per line, or a single "
+        "video / folder). Rerunning the same command resumes: finished work is skipped, failed rows retried.",
+    )
+    p.add_argument("input", help="videos.txt (one path per line, # comments) or a single video / image folder")
+    p.add_argument("--stage", default="all", help="all | NAME | A,B | NAME+ (NAME and downstream); default all")
+    p.add_argument("--workdir", "-w", default=DEFAULT_WORKDIR, help=f"output folder (default ./{DEFAULT_WORKDIR})")
+    p.add_argument("--config", "-c", help="TOML file: one [stage] table of settings per stage, plugins = [...]")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                   help="override one stage setting (repeatable)")
+    p.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="MODULE",
+                   help="import MODULE, which registers extra stages (repeatable)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--workers", "-j", type=int, default=min(4, os.cpu_count() or 1),
+                   help="local: worker processes (0 = run in this process); ray: CPUs of a new local instance")
+    p.add_argument("--ray-address", help="address of a running Ray cluster (e.g. auto); default: start a local one")
+    p.add_argument("--flush-seconds", type=float, default=5.0,
+                   help="write finished rows to the manifest at least this often (0 = after every clip)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    p.set_defaults(func=run)
+
+
+def _terminate(signum, frame):  # SIGTERM behaves like Ctrl-C: flush finished rows, then stop
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    from annotate.cli import CLIError
+
+    try:
+        config = load_run_config(args.config, args.overrides, args.plugins)
+        pipeline = configured_pipeline(config)
+        selected = select(args.stage, pipeline)
+        clips = parse_list(args.input)
+    except (ConfigError, DAGError, InputListError, ValueError) as exc:
+        raise CLIError(str(exc)) from exc
+    workdir = Path(args.workdir).resolve()
+    if not clips:
+        raise CLIError(f"{args.input} lists no clips")
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        with workdir_lock(workdir):
+            executor = make_executor(args.executor, args.workers, args.ray_address, verbosity=-1)
+            try:
+                driver = Driver(
+                    pipeline, selected, workdir, executor,
+                    progress=not args.no_progress, flush_seconds=args.flush_seconds,
+                )
+                summary = driver.run(clips)
+            finally:
+                executor.close()
+    except WorkdirLocked as exc:
+        raise CLIError(str(exc)) from exc
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if args.json:
+        print(json.dumps(summary.as_dict(), indent=1))
+    elif summary.tasks_run == 0:
+        print(f"nothing to do: {len(clips)} clip(s) up to date for stage(s) {', '.join(selected)} in {workdir}")
+    else:
+        print(f"ran {summary.tasks_run} task(s) in {summary.seconds:.1f} s over {len(clips)} clip(s) -> {workdir}")
+        for stage in selected:
+            c = summary.counts.get(stage)
+            if c:
+                print(f"  {stage:<12} ok={c['ok']:<5} rejected={c['rejected']:<5} failed={c['failed']}")
+    for clip_id, why in list(summary.blocked.items())[:10]:
+        print(f"  not started {clip_id[:8]}: {why}", file=sys.stderr)
+    return 0

@@ -1,0 +1,70 @@
+"""Assembling a run: the configured pipeline (every registered stage, built-ins and plugins), the
+``--stage`` selection and the executor. The CLI and the tests both go through here."""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from annotate.runner.executors import Executor, InlineExecutor, LocalExecutor, RayExecutor
+from stages.base import ConfigError, Stage
+from stages.registry import build_pipeline, load_builtin_stages, load_plugins, registered, resolve_selection
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Stage configs by section (``{"ingest": {"max_frames": 48}}``) and plugin modules."""
+
+    stages: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    plugins: tuple[str, ...] = ()
+
+
+def load_run_config(path: str | Path | None, overrides: Sequence[str] = (), plugins: Sequence[str] = ()) -> RunConfig:
+    """Read a TOML config (top-level ``plugins = [...]``, one table per stage) and apply
+    ``stage.key=value`` overrides (values are parsed as TOML when they can be, else taken as strings)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"cannot read config {path}: {exc}") from exc
+    plugin_list = list(data.pop("plugins", [])) + list(plugins)
+    stages: dict[str, dict[str, Any]] = {}
+    for section, values in data.items():
+        if not isinstance(values, dict):
+            raise ConfigError(f"config key {section!r} must be a [table] named after a stage")
+        stages[section] = dict(values)
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        stage, dot, name = key.strip().partition(".")
+        if not sep or not dot or not name:
+            raise ConfigError(f"--set expects stage.key=value, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        stages.setdefault(stage, {})[name] = value
+    return RunConfig(stages=stages, plugins=tuple(plugin_list))
+
+
+def configured_pipeline(config: RunConfig) -> dict[str, Stage]:
+    """Every registered stage, configured, in topological order."""
+    load_builtin_stages()
+    load_plugins(config.plugins)
+    stages = registered()
+    return build_pipeline(stages, config.stages, stages)
+
+
+def select(spec: str, pipeline: Mapping[str, Stage]) -> list[str]:
+    return resolve_selection(spec, {n: type(s) for n, s in pipeline.items()})
+
+
+def make_executor(kind: str, workers: int, ray_address: str | None = None, verbosity: int = -1) -> Executor:
+    if kind == "local":
+        return InlineExecutor() if workers == 0 else LocalExecutor(workers, verbosity)
+    if kind == "ray":
+        return RayExecutor(ray_address, workers or None)
+    raise ConfigError(f"unknown executor {kind!r} (local or ray)")

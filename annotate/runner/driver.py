@@ -1,0 +1,236 @@
+"""The driver: plans what is left to do from the manifests, feeds tasks to an executor clip by clip
+(a clip moves to its next stage as soon as the previous one is done), and is the only writer of
+manifests. Rows are buffered briefly and flushed as atomic part files, so a killed run loses at most
+the clips in flight and the last few seconds of finished rows (whose artifacts are simply redone).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import heapq
+import logging
+import time
+from collections import Counter, defaultdict
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from annotate.runner.executors import Executor, WorkerLost
+from annotate.runner.progress import Progress
+from annotate.runner.task import Task, failed_row
+from manifests.parquet_io import read_latest, write_part
+from manifests.schema import COMMON_NAMES, Status, register_schema
+from stages.base import ClipInput, Stage, stable_hash
+from stages.registry import ancestors
+
+log = logging.getLogger(__name__)
+
+MAX_ATTEMPTS_LOST = 2  # a task whose worker dies this many times becomes a failed row
+
+
+class WorkdirLocked(RuntimeError):
+    """Another run holds the workdir."""
+
+
+@contextlib.contextmanager
+def workdir_lock(workdir: Path) -> Iterator[None]:
+    workdir.mkdir(parents=True, exist_ok=True)
+    with open(workdir / ".annotate.lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise WorkdirLocked(f"another annotate run is using {workdir}") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def config_hashes(pipeline: Mapping[str, Stage]) -> dict[str, str]:
+    """Config identity per stage: its name, version, config and the hashes of the stages it requires.
+
+    ``pipeline`` must be in topological order and contain every ancestor of every stage.
+    """
+    hashes: dict[str, str] = {}
+    for name, stage in pipeline.items():
+        payload = {
+            "stage": name,
+            "version": stage.version,
+            "config": stage.config.to_dict(),
+            "upstream": {dep: hashes[dep] for dep in stage.requires},
+        }
+        hashes[name] = stable_hash(payload)
+    return hashes
+
+
+@dataclass
+class RunSummary:
+    """What a run did: per stage, counts of the rows it wrote by status; plus clips it could not start."""
+
+    counts: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
+    blocked: dict[str, str] = field(default_factory=dict)  # clip_id -> why
+    tasks_run: int = 0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "tasks_run": self.tasks_run,
+            "seconds": round(self.seconds, 3),
+            "stages": {s: dict(c) for s, c in self.counts.items()},
+            "blocked": len(self.blocked),
+        }
+
+
+class _ManifestWriter:
+    def __init__(self, workdir: Path, flush_seconds: float, flush_rows: int) -> None:
+        self.workdir = workdir
+        self.flush_seconds = flush_seconds
+        self.flush_rows = flush_rows
+        self.buffer: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self.last_flush = time.monotonic()
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.buffer[row["stage"]].append(row)
+        n = sum(len(v) for v in self.buffer.values())
+        if n >= self.flush_rows or time.monotonic() - self.last_flush >= self.flush_seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        for stage, rows in self.buffer.items():
+            if rows:
+                write_part(self.workdir, stage, rows)
+        self.buffer.clear()
+        self.last_flush = time.monotonic()
+
+
+class Driver:
+    """Runs ``selected`` stages of ``pipeline`` over clips.
+
+    ``pipeline``: every stage instance (configured), in topological order, including unselected
+    upstream stages (whose rows are read, not produced).
+    """
+
+    def __init__(
+        self,
+        pipeline: Mapping[str, Stage],
+        selected: Sequence[str],
+        workdir: Path,
+        executor: Executor,
+        *,
+        flush_seconds: float = 5.0,
+        flush_rows: int = 256,
+        progress: bool = False,
+    ) -> None:
+        self.pipeline = dict(pipeline)
+        self.selected = list(selected)
+        self.workdir = Path(workdir).resolve()
+        self.executor = executor
+        self.hashes = config_hashes(self.pipeline)
+        self.ancestors = {name: ancestors(name, {n: type(s) for n, s in self.pipeline.items()}) for name in self.pipeline}
+        self.writer = _ManifestWriter(self.workdir, flush_seconds, flush_rows)
+        self.progress_enabled = progress
+        for name, stage in self.pipeline.items():
+            register_schema(name, [f for f in stage.schema if f.name not in COMMON_NAMES])
+
+    # -- planning -----------------------------------------------------------------------------------
+    def _load_rows(self, clip_ids: set[str]) -> dict[str, dict[str, dict[str, Any]]]:
+        rows: dict[str, dict[str, dict[str, Any]]] = {}
+        for name in self.pipeline:
+            table = read_latest(self.workdir, name, self.hashes[name])
+            rows[name] = {r["clip_id"]: r for r in table.to_pylist() if r["clip_id"] in clip_ids}
+        return rows
+
+    def _next_stage(self, clip_id: str, rows: Mapping[str, Mapping[str, dict[str, Any]]]) -> tuple[str | None, str]:
+        """The next selected stage this clip needs, or (None, why-not)."""
+        for name in self.selected:
+            own = rows[name].get(clip_id)
+            if own is not None and own["status"] == Status.OK.value:
+                continue
+            if own is not None and own["status"] == Status.REJECTED.value:
+                return None, f"rejected by {name}"
+            for dep in self.ancestors[name]:
+                dep_row = rows[dep].get(clip_id)
+                if dep_row is None:
+                    return None, f"{name} needs {dep}, which has no row for the current config"
+                if dep_row["status"] != Status.OK.value:
+                    return None, f"stopped at {dep} ({dep_row['status']})"
+            return name, ""
+        return None, "done"
+
+    def _task(self, clip: ClipInput, name: str, rows: Mapping[str, Mapping[str, dict[str, Any]]], attempt: int = 0) -> Task:
+        upstream = {dep: rows[dep][clip.clip_id] for dep in self.ancestors[name]}
+        return Task(clip, self.pipeline[name], self.hashes[name], str(self.workdir), upstream, attempt)
+
+    # -- running ------------------------------------------------------------------------------------
+    def run(self, clips: Sequence[ClipInput]) -> RunSummary:
+        t0 = time.monotonic()
+        summary = RunSummary()
+        by_id = {c.clip_id: c for c in clips}
+        order = {c.clip_id: i for i, c in enumerate(clips)}
+        rows = self._load_rows(set(by_id))
+        stage_index = {n: i for i, n in enumerate(self.selected)}
+
+        ready: list[tuple[int, int, str, str]] = []  # (-stage index, clip order, clip_id, stage)
+        todo = Counter()
+        for clip in clips:
+            nxt, why = self._next_stage(clip.clip_id, rows)
+            if nxt is None:
+                if why not in ("done",) and not why.startswith(("rejected", "stopped")):
+                    summary.blocked[clip.clip_id] = why
+                continue
+            heapq.heappush(ready, (-stage_index[nxt], order[clip.clip_id], clip.clip_id, nxt))
+            for name in self.selected[stage_index[nxt] :]:
+                todo[name] += 1
+
+        if not ready:
+            summary.seconds = time.monotonic() - t0
+            return summary
+
+        progress = Progress(self.selected, todo, enabled=self.progress_enabled)
+        in_flight: dict[Any, Task] = {}
+        attempts: dict[tuple[str, str], int] = {}
+        try:
+            while ready or in_flight:
+                while ready and len(in_flight) < self.executor.slots:
+                    _, _, clip_id, name = heapq.heappop(ready)
+                    task = self._task(by_id[clip_id], name, rows, attempts.get((clip_id, name), 0))
+                    in_flight[self.executor.submit(task)] = task
+                for handle in self.executor.wait(in_flight.keys(), timeout=1.0):
+                    task = in_flight.pop(handle)
+                    try:
+                        row = self.executor.result(handle)
+                    except WorkerLost as exc:
+                        attempts[task.key] = task.attempt + 1
+                        if attempts[task.key] < MAX_ATTEMPTS_LOST:
+                            log.warning("%s on %s: %s; retrying", task.stage.name, task.clip.source, exc)
+                            heapq.heappush(ready, (-stage_index[task.stage.name], order[task.clip.clip_id], task.clip.clip_id, task.stage.name))
+                            continue
+                        row = failed_row(task, "WorkerLost", str(exc))
+                    self._record(row, rows, summary, progress)
+                    if row["status"] == Status.OK.value:
+                        nxt, _ = self._next_stage(task.clip.clip_id, rows)
+                        if nxt is not None:
+                            heapq.heappush(ready, (-stage_index[nxt], order[task.clip.clip_id], task.clip.clip_id, nxt))
+                    else:
+                        progress.drop_downstream(task.stage.name)
+        finally:
+            self.writer.flush()
+            progress.close()
+            for handle in list(in_flight):
+                with contextlib.suppress(Exception):
+                    handle.cancel()
+        summary.seconds = time.monotonic() - t0
+        return summary
+
+    def _record(self, row: dict[str, Any], rows: dict, summary: RunSummary, progress: Progress) -> None:
+        stage = row["stage"]
+        self.writer.add(row)
+        rows[stage][row["clip_id"]] = row
+        summary.counts[stage][row["status"]] += 1
+        summary.tasks_run += 1
+        progress.update(stage, row["status"])
+        if row["status"] == Status.FAILED.value:
+            log.warning("%s failed on %s: %s: %s", stage, row["source"], row["error_type"], row["error"])
+

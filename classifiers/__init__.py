@@ -1,0 +1,1 @@
+"""Geometric features of a reconstructed clip and the XGBoost + random forest + CatBoost ensemble."""

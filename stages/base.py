@@ -1,0 +1,241 @@
+"""The stage contract: every stage is a class with a name, a version, the stages it requires, a frozen
+dataclass ``Config``, the resources it needs and a manifest schema; its core is ``process``, a function of
+(clip, upstream rows, context) that returns a :class:`StageResult`. A stage never knows which executor
+runs it.
+
+Failures are exceptions (subclasses of :class:`StageError` where the stage can name the cause); the
+runner turns any exception into a ``failed`` row. Verdicts ("this clip is not good enough") are
+returned as ``StageResult(Status.REJECTED, reason=...)``.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import pyarrow as pa
+
+from manifests.schema import Status
+
+__all__ = [
+    "ClipInput",
+    "ConfigError",
+    "Resources",
+    "Stage",
+    "StageConfig",
+    "StageContext",
+    "StageError",
+    "StageResult",
+    "Status",
+]
+
+
+class StageError(Exception):
+    """Base of the typed errors a stage raises; the runner records the class name and message."""
+
+
+class ConfigError(ValueError):
+    """A stage configuration has an unknown key or a value of the wrong type."""
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Coerce a TOML value or a ``--set`` string to the annotated type ``tp``."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null") and type(None) in args):
+            if type(None) in args:
+                return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"{where}: {value!r} matches none of {tp}: {'; '.join(errors)}")
+    if origin is typing.Literal:
+        if value in args:
+            return value
+        raise ConfigError(f"{where}: {value!r} is not one of {list(args)}")
+    if origin is tuple:
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        item = args[0] if args else Any
+        return tuple(_coerce(v, item, where) for v in value)
+    if tp is Any:
+        return value
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise ConfigError(f"{where}: expected true/false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"{where}: expected an integer, got {value!r}")
+    if tp is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    raise ConfigError(f"{where}: unsupported config type {tp}")
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """Base of all stage configs: frozen and typed. Subclasses declare documented fields with defaults.
+
+    Only scalars, optional scalars, literals and tuples are allowed, so that a config is plain data:
+    it round-trips through TOML / JSON and hashes canonically.
+    """
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, where: str = "") -> Self:
+        where = where or cls.__qualname__
+        hints = typing.get_type_hints(cls)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"{where}: unknown keys {unknown}; known keys are {sorted(names)}")
+        kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> Self:
+        return type(self).from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def stable_hash(payload: Any, length: int = 16) -> str:
+    """sha256 of the canonical JSON of ``payload`` (sorted keys, no whitespace), truncated."""
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one task of a stage needs; the Ray executor turns this into a resource request."""
+
+    cpus: float = 1.0
+    gpus: float = 0.0
+    memory_mb: int = 2048
+
+
+@dataclass(frozen=True)
+class ClipInput:
+    """One line of the input list: a video file or an image folder.
+
+    ``clip_id`` is deterministic: a uuid5 of the absolute path and a cheap content fingerprint.
+    ``duplicate_of`` names the line number of an earlier identical line, if any.
+    """
+
+    clip_id: str
+    source: str
+    line_no: int = 0
+    list_file: str = ""
+    duplicate_of: int | None = None
+
+
+@dataclass
+class StageResult:
+    """What ``process`` returns: a status, a reason for a rejection, and the stage's own columns."""
+
+    status: Status = Status.OK
+    reason: str | None = None
+    columns: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def rejected(cls, reason: str, **columns: Any) -> StageResult:
+        return cls(Status.REJECTED, reason, dict(columns))
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """Where a task reads and writes.
+
+    ``artifact_dir`` is a fresh temporary directory owned by this task; the runner renames it into
+    ``<workdir>/clips/<clip_id>/<stage>-<config_hash>/`` when ``process`` returns, so artifacts appear
+    atomically. ``upstream_dirs`` maps each upstream stage to its (final, absolute) artifact directory.
+    """
+
+    workdir: Path
+    artifact_dir: Path
+    upstream_dirs: Mapping[str, Path]
+
+    def upstream_dir(self, stage: str) -> Path:
+        try:
+            return self.upstream_dirs[stage]
+        except KeyError:
+            raise StageError(f"upstream stage {stage!r} has no artifacts for this clip") from None
+
+
+class Stage(abc.ABC):
+    """Base class of a pipeline stage. Subclasses set the class attributes and implement ``process``.
+
+    Instances are cheap and picklable (they hold only the config); heavy state (model weights) is
+    created in :meth:`setup`, which the runner calls once per worker process before the first clip.
+    """
+
+    name: ClassVar[str]
+    version: ClassVar[int] = 1
+    requires: ClassVar[tuple[str, ...]] = ()
+    Config: ClassVar[type[StageConfig]] = StageConfig
+    resources: ClassVar[Resources] = Resources()
+    schema: ClassVar[pa.Schema]
+
+    def __init__(self, config: StageConfig | None = None) -> None:
+        config = self.Config() if config is None else config
+        if not isinstance(config, self.Config):
+            raise ConfigError(f"stage {self.name!r} expects a {self.Config.__name__}, got {type(config).__name__}")
+        self.config = config
+
+    def setup(self) -> None:
+        """Load weights / open endpoints. Called once per worker, not per clip."""
+
+    @abc.abstractmethod
+    def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        """Run the stage on one clip. ``upstream`` maps every ancestor stage to its manifest row."""
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"config": self.config}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.config = state["config"]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"

@@ -1,0 +1,201 @@
+"""The vggt-omega unified scene layout: read and write one scene directory.
+
+A scene directory holds, for N frames of one clip::
+
+    images/00000.png ...        RGB frames (8-bit PNG), undistorted pinhole
+    depths/00000.exr ...        float32 z-depth along the optical axis, 0 = invalid (optional)
+    masks/00000.png ...         uint8 valid-pixel mask, 0 = invalid, 255 = valid (optional)
+    dynamic_masks/00000.png ... uint8, 255 = pixel on a moving object (optional; synthetic GT)
+    image_names.json            ["00000.png", ...], the order of every per-frame array
+    cam_from_worlds.npy         (N, 3, 4) float64, camera-from-world [R | t], OpenCV axes
+                                (x right, y down, z forward)
+    intrinsics.npy              (N, 3, 3) float64, pixels, pixel centres at integer coordinates
+    ranking.npy                 optional (N, N) covisibility ranking
+    sources.json                optional: per frame the source file name or source frame index
+
+Depth and translations share one scale. The export root also holds a ``sequence_list_file``
+(one scene directory name per line) that the trainer uses as its allowlist.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stages.common.exr import read_depth_exr, write_depth_exr
+
+SEQUENCE_LIST_FILE = "sequence_list.txt"
+
+
+class LayoutError(ValueError):
+    """A scene directory is missing files or its arrays disagree in shape."""
+
+
+@dataclass
+class Scene:
+    """One clip's frames and labels, in memory.
+
+    ``images``: list of (H, W, 3) uint8 RGB. ``depths``: (N, H, W) float32 or None.
+    ``cam_from_worlds``: (N, 3, 4). ``intrinsics``: (N, 3, 3). Masks: (N, H, W) bool or None.
+    ``sources``: per frame a source file name (str) or source frame index (int), or None.
+    """
+
+    image_names: list[str]
+    cam_from_worlds: np.ndarray
+    intrinsics: np.ndarray
+    images: list[np.ndarray] | None = None
+    depths: np.ndarray | None = None
+    masks: np.ndarray | None = None
+    dynamic_masks: np.ndarray | None = None
+    sources: list[str | int] | None = None
+    ranking: np.ndarray | None = None
+    extra: dict[str, object] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.image_names)
+
+    def validate(self) -> None:
+        n = len(self.image_names)
+        if self.cam_from_worlds.shape != (n, 3, 4):
+            raise LayoutError(f"cam_from_worlds has shape {self.cam_from_worlds.shape}, expected ({n}, 3, 4)")
+        if self.intrinsics.shape != (n, 3, 3):
+            raise LayoutError(f"intrinsics has shape {self.intrinsics.shape}, expected ({n}, 3, 3)")
+        for name in ("images", "depths", "masks", "dynamic_masks", "sources"):
+            value = getattr(self, name)
+            if value is not None and len(value) != n:
+                raise LayoutError(f"{name} has {len(value)} entries for {n} frames")
+
+
+def _atomic_dir(target: Path) -> Path:
+    tmp = target.parent / f".{target.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir(parents=True)
+    return tmp
+
+
+def _commit_dir(tmp: Path, target: Path) -> None:
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, target)
+
+
+def _write_mask_dir(d: Path, names: Sequence[str], masks: np.ndarray) -> None:
+    d.mkdir()
+    for name, m in zip(names, masks, strict=True):
+        cv2.imwrite(str(d / (Path(name).stem + ".png")), np.where(m, 255, 0).astype(np.uint8))
+
+
+def write_scene(target: str | Path, scene: Scene) -> Path:
+    """Write ``scene`` to ``target`` atomically (a temp dir renamed into place)."""
+    scene.validate()
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _atomic_dir(target)
+    try:
+        names = list(scene.image_names)
+        if scene.images is not None:
+            (tmp / "images").mkdir()
+            for name, img in zip(names, scene.images, strict=True):
+                bgr = cv2.cvtColor(np.asarray(img, dtype=np.uint8), cv2.COLOR_RGB2BGR)
+                if not cv2.imwrite(str(tmp / "images" / name), bgr):
+                    raise LayoutError(f"could not write image {name}")
+        if scene.depths is not None:
+            (tmp / "depths").mkdir()
+            for name, depth in zip(names, scene.depths, strict=True):
+                d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+                write_depth_exr(tmp / "depths" / (Path(name).stem + ".exr"), d)
+        if scene.masks is not None:
+            _write_mask_dir(tmp / "masks", names, scene.masks)
+        if scene.dynamic_masks is not None:
+            _write_mask_dir(tmp / "dynamic_masks", names, scene.dynamic_masks)
+        (tmp / "image_names.json").write_text(json.dumps(names))
+        np.save(tmp / "cam_from_worlds.npy", np.asarray(scene.cam_from_worlds, dtype=np.float64))
+        np.save(tmp / "intrinsics.npy", np.asarray(scene.intrinsics, dtype=np.float64))
+        if scene.ranking is not None:
+            np.save(tmp / "ranking.npy", np.asarray(scene.ranking))
+        if scene.sources is not None:
+            (tmp / "sources.json").write_text(json.dumps(list(scene.sources)))
+        if scene.extra:
+            (tmp / "meta.json").write_text(json.dumps(scene.extra, indent=1, sort_keys=True))
+        _commit_dir(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
+def _read_mask_dir(d: Path, names: Sequence[str]) -> np.ndarray | None:
+    if not d.is_dir():
+        return None
+    out = []
+    for name in names:
+        m = cv2.imread(str(d / (Path(name).stem + ".png")), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise LayoutError(f"{d}: missing mask for {name}")
+        out.append(m > 127)
+    return np.stack(out)
+
+
+def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool = True) -> Scene:
+    """Read a scene directory written by :func:`write_scene` (or by any producer of the layout)."""
+    root = Path(root)
+    try:
+        names = json.loads((root / "image_names.json").read_text())
+        cam_from_worlds = np.load(root / "cam_from_worlds.npy")
+        intrinsics = np.load(root / "intrinsics.npy")
+    except FileNotFoundError as exc:
+        raise LayoutError(f"{root} is not a unified-layout scene: {exc.filename} is missing") from exc
+    images = None
+    if load_images and (root / "images").is_dir():
+        images = []
+        for name in names:
+            bgr = cv2.imread(str(root / "images" / name), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise LayoutError(f"{root}: cannot read image {name}")
+            images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    depths = None
+    if load_depths and (root / "depths").is_dir():
+        depths = np.stack([read_depth_exr(root / "depths" / (Path(n).stem + ".exr")) for n in names])
+    sources = json.loads((root / "sources.json").read_text()) if (root / "sources.json").exists() else None
+    ranking = np.load(root / "ranking.npy") if (root / "ranking.npy").exists() else None
+    extra = json.loads((root / "meta.json").read_text()) if (root / "meta.json").exists() else {}
+    scene = Scene(
+        image_names=list(names),
+        cam_from_worlds=cam_from_worlds,
+        intrinsics=intrinsics,
+        images=images,
+        depths=depths,
+        masks=_read_mask_dir(root / "masks", names),
+        dynamic_masks=_read_mask_dir(root / "dynamic_masks", names),
+        sources=sources,
+        ranking=ranking,
+        extra=extra,
+    )
+    scene.validate()
+    return scene
+
+
+def is_scene_dir(path: str | Path) -> bool:
+    p = Path(path)
+    return (p / "image_names.json").is_file() and (p / "cam_from_worlds.npy").is_file()
+
+
+def write_sequence_list(root: str | Path, scene_names: Sequence[str]) -> Path:
+    """Write the allowlist of scene directories under an export root, atomically."""
+    root = Path(root)
+    path = root / SEQUENCE_LIST_FILE
+    tmp = root / f".{SEQUENCE_LIST_FILE}.tmp"
+    tmp.write_text("".join(f"{n}\n" for n in scene_names))
+    os.replace(tmp, path)
+    return path

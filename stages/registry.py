@@ -1,0 +1,125 @@
+"""The stage registry and the DAG: which stages exist, in which order they run, and how a
+``--stage`` selection resolves.
+
+Built-in stages register themselves when :func:`builtin_stages` imports them; a plugin module can
+call :func:`register` with its own :class:`~stages.base.Stage` subclass.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterable, Mapping
+
+from stages.base import ConfigError, Stage
+
+#: Built-in stage modules, upstream first.
+BUILTIN_MODULES = ("stages.ingest.stage",)
+
+_REGISTRY: dict[str, type[Stage]] = {}
+
+
+class DAGError(ValueError):
+    """A stage selection or the stage graph itself is invalid."""
+
+
+def register(stage_cls: type[Stage]) -> type[Stage]:
+    """Register a stage class (usable as a decorator). Re-registering the same class is a no-op."""
+    name = stage_cls.name
+    old = _REGISTRY.get(name)
+    if old is not None and old is not stage_cls and old.__qualname__ != stage_cls.__qualname__:
+        raise DAGError(f"two different stages are named {name!r}: {old} and {stage_cls}")
+    _REGISTRY[name] = stage_cls
+    return stage_cls
+
+
+def load_builtin_stages() -> None:
+    for mod in BUILTIN_MODULES:
+        importlib.import_module(mod)
+
+
+def load_plugins(modules: Iterable[str]) -> None:
+    """Import plugin modules; each registers its stages on import with :func:`register`."""
+    for mod in modules:
+        try:
+            importlib.import_module(mod)
+        except ImportError as exc:
+            raise DAGError(f"cannot import plugin module {mod!r}: {exc}") from exc
+
+
+def registered() -> dict[str, type[Stage]]:
+    """All registered stage classes, in topological order (upstream first, ties by registration)."""
+    return {name: _REGISTRY[name] for name in topological_order(_REGISTRY)}
+
+
+def topological_order(stages: Mapping[str, type[Stage]]) -> list[str]:
+    order: list[str] = []
+    state: dict[str, int] = {}
+
+    def visit(name: str, path: tuple[str, ...]) -> None:
+        if state.get(name) == 2:
+            return
+        if state.get(name) == 1:
+            raise DAGError(f"stage dependency cycle: {' -> '.join((*path, name))}")
+        if name not in stages:
+            raise DAGError(f"stage {path[-1]!r} requires unknown stage {name!r}")
+        state[name] = 1
+        for dep in stages[name].requires:
+            visit(dep, (*path, name))
+        state[name] = 2
+        order.append(name)
+
+    for name in stages:
+        visit(name, ())
+    return order
+
+
+def ancestors(name: str, stages: Mapping[str, type[Stage]]) -> list[str]:
+    """Every stage ``name`` depends on, directly or not, in topological order."""
+    seen: set[str] = set()
+    stack = list(stages[name].requires)
+    while stack:
+        dep = stack.pop()
+        if dep not in seen:
+            seen.add(dep)
+            stack.extend(stages[dep].requires)
+    return [s for s in topological_order(stages) if s in seen]
+
+
+def descendants(name: str, stages: Mapping[str, type[Stage]]) -> list[str]:
+    return [s for s in topological_order(stages) if name in ancestors(s, stages)]
+
+
+def resolve_selection(spec: str, stages: Mapping[str, type[Stage]]) -> list[str]:
+    """Resolve ``--stage`` to stage names in run order.
+
+    ``all``; ``NAME``; ``A,B`` (a list); ``NAME+`` (NAME and everything downstream of it).
+    Items combine: ``ingest,sfm+``.
+    """
+    order = topological_order(stages)
+    chosen: set[str] = set()
+    for item in (s.strip() for s in spec.split(",")):
+        if not item:
+            continue
+        if item == "all":
+            chosen.update(order)
+            continue
+        plus = item.endswith("+")
+        name = item[:-1] if plus else item
+        if name not in stages:
+            raise DAGError(f"unknown stage {name!r}; stages are: {', '.join(order)}")
+        chosen.add(name)
+        if plus:
+            chosen.update(descendants(name, stages))
+    if not chosen:
+        raise DAGError("no stage selected")
+    return [s for s in order if s in chosen]
+
+
+def build_pipeline(
+    names: Iterable[str], configs: Mapping[str, Mapping[str, object]], stages: Mapping[str, type[Stage]]
+) -> dict[str, Stage]:
+    """Instantiate stages with their configs (unknown stage sections are an error)."""
+    unknown = sorted(set(configs) - set(stages))
+    if unknown:
+        raise ConfigError(f"config has sections for unknown stages {unknown}")
+    return {n: stages[n](stages[n].Config.from_dict(configs.get(n, {}), where=n)) for n in names}

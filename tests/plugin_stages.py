@@ -1,0 +1,77 @@
+"""Two small stages that tests register as a plugin (``--plugin plugin_stages``), to exercise the
+runner on a DAG deeper than ingest: ``colorstats`` (requires ingest) and ``summary`` (requires
+colorstats). Both are deterministic, so resumed and uninterrupted runs must agree byte for byte."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pyarrow as pa
+
+from manifests.schema import register_schema
+from stages.base import Stage, StageConfig, StageError, StageResult
+from stages.registry import register
+
+COLORSTATS = register_schema("colorstats", [pa.field("mean_value", pa.float64()), pa.field("n", pa.int64())])
+SUMMARY = register_schema("summary", [pa.field("brightness", pa.float64())])
+
+
+class PlantedError(StageError):
+    """Raised on purpose for sources whose path contains ``fail_on``."""
+
+
+@dataclass(frozen=True)
+class ColorConfig(StageConfig):
+    gain: float = 1.0
+    sleep: float = 0.0  #: seconds per clip, to make runs long enough to kill
+    fail_on: str = ""
+    reject_on: str = ""
+    crash_on: str = ""  #: kill the worker process (as a segfault in native code would)
+
+
+@register
+class ColorStats(Stage):
+    name = "colorstats"
+    requires = ("ingest",)
+    Config = ColorConfig
+    schema = COLORSTATS
+
+    def process(self, clip, upstream, ctx):
+        cfg = self.config
+        if cfg.fail_on and cfg.fail_on in clip.source:
+            raise PlantedError(f"planted failure for {clip.source}")
+        if cfg.reject_on and cfg.reject_on in clip.source:
+            return StageResult.rejected("planted rejection")
+        if cfg.crash_on and cfg.crash_on in clip.source:
+            os._exit(3)
+        time.sleep(cfg.sleep)
+        frames = sorted((ctx.upstream_dir("ingest") / "frames").glob("*.png"))
+        means = np.array([cv2.imread(str(f)).mean() * cfg.gain for f in frames])
+        np.save(ctx.artifact_dir / "means.npy", means)
+        return StageResult(columns={"mean_value": float(means.mean()), "n": len(frames)})
+
+
+@dataclass(frozen=True)
+class SummaryConfig(StageConfig):
+    offset: float = 0.0
+    sleep: float = 0.0
+
+
+@register
+class Summary(Stage):
+    name = "summary"
+    requires = ("colorstats",)
+    Config = SummaryConfig
+    schema = SUMMARY
+
+    def process(self, clip, upstream, ctx):
+        time.sleep(self.config.sleep)
+        means = np.load(ctx.upstream_dir("colorstats") / "means.npy")
+        value = float(means.mean() + self.config.offset)
+        (ctx.artifact_dir / "summary.json").write_text(json.dumps({"brightness": value}))
+        return StageResult(columns={"brightness": value})

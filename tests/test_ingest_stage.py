@@ -1,0 +1,131 @@
+"""The ingest stage through the runner: real shared videos and folders, and every kind of bad input
+giving its own row while the run goes on."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annotate.inputs import parse_list
+from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+from annotate.runner.driver import Driver
+from manifests.parquet_io import read_latest
+from runner_helpers import make_image_folder, write_list, write_video
+
+# case -> (path under shared data, kind, source frames, source (w, h))
+CASES = {
+    "bikes": ("video_shot_cuts_bikes/bikes.mp4", "video", 250, (640, 272)),
+    "bunny": ("video_animation_big_buck_bunny/bigbuckbunny.mp4", "video", 132, (1280, 720)),
+    "terminal": ("video_screen_recording_terminal/tutorial.mp4", "video", 164, (1200, 600)),
+    "people": ("video_static_camera_people/one-by-one-person-detection.mp4", "video", 1394, (768, 432)),
+    "lady": ("video_dynamic_lady_running/lady-running.mp4", "video", 65, (854, 480)),
+    "strecha": ("strecha_fountain_p11/images", "images", 11, (768, 512)),
+    "temple": ("middlebury_mvs_temple_sparse_ring/images", "images", 16, (640, 480)),
+    "kitti": ("kitti_odometry_seq_a/image_l", "images", 51, (1226, 370)),
+    "icl": ("icl_nuim_livingroom1_clean_open3d/image", "images", 100, (640, 480)),
+    "fox": ("instant_ngp_fox/images", "images", 50, (1080, 1920)),
+    "motorcycle": ("middlebury2014_motorcycle_stereo/images", "images", 2, (741, 500)),
+    "sacre": ("multiview_sacre_coeur_hloc/mapping", "images", 10, None),
+}
+
+
+def run_ingest(workdir: Path, list_file: Path, config=None):
+    pipeline = configured_pipeline(RunConfig(stages={"ingest": config or {}}))
+    executor = make_executor("local", 0)
+    summary = Driver(pipeline, select("ingest", pipeline), workdir, executor).run(parse_list(list_file))
+    rows = {r["source"]: r for r in read_latest(workdir, "ingest").to_pylist()}
+    return summary, rows
+
+
+@pytest.mark.slow
+def test_every_shared_case_ingests_with_its_frame_count_and_size(shared_data, tmp_path):
+    paths = {k: shared_data / v[0] for k, v in CASES.items()}
+    _, rows = run_ingest(tmp_path / "w", write_list(tmp_path / "l.txt", list(paths.values())))
+    for key, (_, kind, n_src, size) in CASES.items():
+        row = rows[str(paths[key].resolve())]
+        assert row["status"] == "ok", (key, row["error"])
+        assert row["source_kind"] == kind and row["n_source_frames"] == n_src, key
+        if size:
+            assert (row["source_width"], row["source_height"]) == size, key
+            assert max(row["width"], row["height"]) == min(640, max(size)), key
+            assert row["scale"] == pytest.approx(row["width"] / size[0], abs=1e-9)
+        assert len(row["content_hash"]) == 64
+        frames = json.loads((tmp_path / "w" / row["artifact_dir"] / "frames.json").read_text())
+        assert len(frames) == row["n_frames"] == len(list((tmp_path / "w" / row["artifact_dir"] / "frames").glob("*.png")))
+        if kind == "video":
+            fps = row["fps"]
+            expected = min(64, max(round(n_src / fps * 6.0), min(24, n_src)))
+            assert abs(row["n_frames"] - expected) <= 1, (key, row["n_frames"], expected)
+            assert all(isinstance(f["source"], int) for f in frames) and frames[0]["source"] == 0
+        else:
+            assert row["n_frames"] == min(64, n_src)
+            assert [f["source"] for f in frames] == sorted(f["source"] for f in frames) or key == "kitti"
+    assert rows[str(paths["sacre"].resolve())]["uniform_size"] is False
+    assert rows[str(paths["kitti"].resolve())]["uniform_size"] is True
+
+
+def test_bad_inputs_each_give_a_row_and_the_run_goes_on(shared_data, tmp_path):
+    d = tmp_path / "in"
+    d.mkdir()
+    good = make_image_folder(d / "good", n=3)
+    (d / "empty.mp4").write_bytes(b"")
+    (d / "notes.mp4").write_text("this is not a video\n" * 50)
+    bikes = (shared_data / "video_shot_cuts_bikes/bikes.mp4").read_bytes()
+    (d / "truncated.mp4").write_bytes(bikes[: len(bikes) * 2 // 5])
+    rng = np.random.default_rng(0)
+    write_video(d / "one_frame.mp4", [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)])
+    make_image_folder(d / "single", n=1)
+    bad_folder = make_image_folder(d / "has_corrupt", n=3)
+    (bad_folder / "frame001.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    (d / "empty_dir").mkdir()
+    (d / "doc.txt").write_text("x")
+    lst = write_list(
+        tmp_path / "videos.txt",
+        ["in/good", "in/missing.mp4", "in/empty.mp4", "in/notes.mp4", "in/truncated.mp4", "in/one_frame.mp4",
+         "in/single", "in/has_corrupt", "in/empty_dir", "in/doc.txt", "  in/good  ", "# a comment line"],
+    )
+    summary, rows = run_ingest(tmp_path / "w", lst)
+    assert summary.tasks_run == 11
+
+    def row(name):
+        return rows[str((d / name).resolve())] if name != "dup" else None
+
+    assert row("good")["status"] == "ok" and row("good")["n_frames"] == 3
+    expect_failed = {
+        "missing.mp4": "MediaNotFound",
+        "empty.mp4": "EmptyMedia",
+        "notes.mp4": ("UnsupportedMedia", "CorruptMedia"),
+        "truncated.mp4": "CorruptMedia",
+        "has_corrupt": "CorruptMedia",
+        "empty_dir": "EmptyMedia",
+        "doc.txt": "UnsupportedMedia",
+    }
+    for name, err in expect_failed.items():
+        r = row(name)
+        assert r["status"] == "failed", (name, r)
+        assert r["error_type"] in (err if isinstance(err, tuple) else (err,)), (name, r["error_type"], r["error"])
+        assert r["error"] and "\n" not in r["error"]
+    for name in ("one_frame.mp4", "single"):
+        assert row(name)["status"] == "rejected" and "at least 2" in row(name)["reason"], name
+    # the duplicate line: its own rejected row, naming the first line
+    dups = [r for r in read_latest(tmp_path / "w", "ingest").to_pylist() if r["reason"] and "duplicate" in r["reason"]]
+    assert len(dups) == 1 and "line 3" in dups[0]["reason"]
+    assert "corrupt" in row("has_corrupt")["error"].lower() or "frame001" in row("has_corrupt")["error"]
+
+
+def test_sampling_options_and_relative_paths(shared_data, tmp_path):
+    shutil.copy(shared_data / "video_shot_cuts_bikes/bikes.mp4", tmp_path / "bikes.mp4")
+    lst = write_list(tmp_path / "v.txt", ["bikes.mp4"])
+    _, rows = run_ingest(tmp_path / "w", lst, {"target_fps": 2.0, "max_side": 320, "dense_min_frames": 0})
+    r = rows[str((tmp_path / "bikes.mp4").resolve())]
+    assert r["n_frames"] == 20 and (r["width"], r["height"]) == (320, 136)
+    frames = json.loads((tmp_path / "w" / r["artifact_dir"] / "frames.json").read_text())
+    steps = np.diff([f["source"] for f in frames])
+    assert set(steps.tolist()) <= {12, 13}  # 25 fps -> 2 fps
+    _, rows = run_ingest(tmp_path / "w2", lst, {"target_fps": None, "stride": 5, "max_frames": 30})
+    frames = json.loads((tmp_path / "w2" / rows[str((tmp_path / "bikes.mp4").resolve())]["artifact_dir"] / "frames.json").read_text())
+    assert len(frames) == 30 and frames[0]["source"] == 0 and frames[-1]["source"] == 245

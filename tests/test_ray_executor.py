@@ -1,0 +1,48 @@
+"""The Ray executor on a real local Ray instance (loopback only, no dashboard) gives the same
+manifests and artifacts as the local executor."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+import plugin_stages  # noqa: F401
+from annotate.inputs import parse_list
+from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+from annotate.runner.driver import Driver
+from manifests.parquet_io import read_latest
+from runner_helpers import make_image_folder, workdir_snapshot, write_list
+
+pytestmark = pytest.mark.ray
+
+
+def _run(workdir: Path, lst: Path, kind: str, config: dict) -> None:
+    pipeline = configured_pipeline(RunConfig(stages=config, plugins=("plugin_stages",)))
+    executor = make_executor(kind, 2)
+    try:
+        if kind == "ray":
+            import ray
+
+            assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
+        Driver(pipeline, select("all", pipeline), workdir, executor).run(parse_list(lst))
+    finally:
+        executor.close()
+
+
+def test_ray_equals_local(tmp_path, shared_data, monkeypatch):
+    # Ray workers must find the test plugin module; the variable below keeps Ray on 127.0.0.1.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    folders = [make_image_folder(tmp_path / "in" / f"c{i}", n=3 + i, seed=i) for i in range(3)]
+    sources = [*folders, shared_data / "video_shot_cuts_bikes" / "bikes.mp4", tmp_path / "in" / "missing.mp4"]
+    lst = write_list(tmp_path / "videos.txt", sources)
+    config = {"ingest": {"max_side": 96}, "colorstats": {"fail_on": "c1"}}
+    _run(tmp_path / "local", lst, "local", config)
+    _run(tmp_path / "ray", lst, "ray", config)
+    local, ray_snap = workdir_snapshot(tmp_path / "local"), workdir_snapshot(tmp_path / "ray")
+    assert ray_snap == local
+    statuses = sorted(r["status"] for r in read_latest(tmp_path / "ray", "ingest").to_pylist())
+    assert statuses == ["failed", "ok", "ok", "ok", "ok"]
+    assert len(read_latest(tmp_path / "ray", "summary").to_pylist()) == 3  # c1 failed in colorstats
