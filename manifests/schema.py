@@ -18,15 +18,12 @@ SCHEMA_VERSION = 1
 TIMING_COLUMNS = ("started_at", "seconds", "host")
 
 
-class Status(str, enum.Enum):
+class Status(enum.StrEnum):
     """Outcome of one stage on one clip."""
 
     OK = "ok"
     REJECTED = "rejected"  # a verdict: the clip is not good enough; final, never retried
     FAILED = "failed"  # an error: retried on the next run
-
-    def __str__(self) -> str:
-        return self.value
 
 
 COMMON_FIELDS: tuple[pa.Field, ...] = (

@@ -51,9 +51,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
-        if value is None or (isinstance(value, str) and value.lower() in ("none", "null") and type(None) in args):
-            if type(None) in args:
-                return None
+        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
+            return None
         errors = []
         for arg in args:
             if arg is type(None):
@@ -224,7 +223,7 @@ class Stage(abc.ABC):
             raise ConfigError(f"stage {self.name!r} expects a {self.Config.__name__}, got {type(config).__name__}")
         self.config = config
 
-    def setup(self) -> None:
+    def setup(self) -> None:  # noqa: B027  (optional hook, deliberately a no-op by default)
         """Load weights / open endpoints. Called once per worker, not per clip."""
 
     @abc.abstractmethod

@@ -64,7 +64,7 @@ def test_config_rejects_unknown_keys_and_coerces_types():
         _Cfg.from_dict({"k": "abc"})
     cfg = _Cfg.from_dict({"k": "3", "name": "none", "items": "x,y", "flag": "true"})
     assert cfg == _Cfg(k=3, name=None, items=("x", "y"), flag=True)
-    with pytest.raises(Exception):  # frozen
+    with pytest.raises(AttributeError):  # frozen
         cfg.k = 4  # type: ignore[misc]
 
 

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from runner_helpers import make_image_folder, write_list, write_video
 
 from annotate.inputs import parse_list
 from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
 from annotate.runner.driver import Driver
 from manifests.parquet_io import read_latest
-from runner_helpers import make_image_folder, write_list, write_video
 
 # case -> (path under shared data, kind, source frames, source (w, h))
 CASES = {
@@ -37,7 +37,7 @@ def run_ingest(workdir: Path, list_file: Path, config=None):
     pipeline = configured_pipeline(RunConfig(stages={"ingest": config or {}}))
     executor = make_executor("local", 0)
     summary = Driver(pipeline, select("ingest", pipeline), workdir, executor).run(parse_list(list_file))
-    rows = {r["source"]: r for r in read_latest(workdir, "ingest").to_pylist()}
+    rows = {r["source"]: r for r in read_latest(workdir, "ingest").to_pylist() if "duplicate" not in (r["reason"] or "")}
     return summary, rows
 
 
@@ -71,7 +71,7 @@ def test_every_shared_case_ingests_with_its_frame_count_and_size(shared_data, tm
 def test_bad_inputs_each_give_a_row_and_the_run_goes_on(shared_data, tmp_path):
     d = tmp_path / "in"
     d.mkdir()
-    good = make_image_folder(d / "good", n=3)
+    make_image_folder(d / "good", n=3)
     (d / "empty.mp4").write_bytes(b"")
     (d / "notes.mp4").write_text("this is not a video\n" * 50)
     bikes = (shared_data / "video_shot_cuts_bikes/bikes.mp4").read_bytes()

@@ -6,14 +6,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
-
 import plugin_stages  # noqa: F401
+import pytest
+from runner_helpers import make_image_folder, workdir_snapshot, write_list
+
 from annotate.inputs import parse_list
 from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
 from annotate.runner.driver import Driver
 from manifests.parquet_io import read_latest
-from runner_helpers import make_image_folder, workdir_snapshot, write_list
 
 pytestmark = pytest.mark.ray
 

@@ -10,14 +10,14 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 import plugin_stages  # noqa: F401  (registers colorstats and summary)
+import pytest
+from runner_helpers import make_image_folder, workdir_snapshot, write_list
+
 from annotate.inputs import parse_list
 from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
 from annotate.runner.driver import Driver, WorkdirLocked, workdir_lock
 from manifests.parquet_io import read_latest, read_parts
-from runner_helpers import make_image_folder, workdir_snapshot, write_list
 
 TESTS = Path(__file__).parent
 SMALL = {"ingest": {"max_side": 64}}

@@ -13,7 +13,9 @@ from pathlib import Path
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "eval", help="evaluate predictions against ground truth", description=__doc__,
+        "eval",
+        help="evaluate predictions against ground truth",
+        description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     src = p.add_mutually_exclusive_group(required=True)

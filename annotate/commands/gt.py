@@ -15,17 +15,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     c = sub.add_parser("convert", help="convert SRC (one case folder) into the scene directory OUT")
     c.add_argument("src", type=Path, metavar="SRC")
     c.add_argument("out", type=Path, metavar="OUT")
-    c.add_argument("--format", "-f", dest="fmt", default="auto", choices=(*FORMAT_NAMES, "auto"),
-                   help="source format (default: auto, detected from the files present)")
+    c.add_argument(
+        "--format",
+        "-f",
+        dest="fmt",
+        default="auto",
+        choices=(*FORMAT_NAMES, "auto"),
+        help="source format (default: auto, detected from the files present)",
+    )
     c.add_argument("--max-frames", type=int, default=None, help="keep the first N frames only")
     g = c.add_argument_group("open3d-log")
     for name, default in (("fx", 525.0), ("fy", 525.0), ("cx", 319.5), ("cy", 239.5)):
-        g.add_argument(f"--{name}", type=float, default=None,
-                       help=f"intrinsics in pixels (all four or none; default: camera_intrinsic.json or {default})")
+        g.add_argument(
+            f"--{name}",
+            type=float,
+            default=None,
+            help=f"intrinsics in pixels (all four or none; default: camera_intrinsic.json or {default})",
+        )
     g.add_argument("--depth-scale", type=float, default=1000.0, help="depth PNG units per metre (default 1000)")
     g.add_argument("--trajectory", default=None, help=".log file, relative to SRC (default: the one matching)")
-    c.add_argument("--strecha-source", choices=("auto", "json", "camera"), default="auto",
-                   help="strecha: gt/cameras.json or the original .camera files (default: json if present)")
+    c.add_argument(
+        "--strecha-source",
+        choices=("auto", "json", "camera"),
+        default="auto",
+        help="strecha: gt/cameras.json or the original .camera files (default: json if present)",
+    )
     c.add_argument("--image-dir", default=None, help="colmap: image folder (default: searched beside the model)")
     c.set_defaults(func=_convert)
 

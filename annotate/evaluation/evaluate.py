@@ -131,4 +131,3 @@ def evaluate_scene(
         absrel=absrel,
         valid_fraction=valid,
     )
-

@@ -55,7 +55,9 @@ def _assign(keys: Sequence[SourceKey], gt_keys: Sequence[SourceKey]) -> np.ndarr
         if g is None:
             continue
         if out[g] >= 0:
-            logger.warning("predicted frames %d and %d both match GT frame %r; keeping the first", out[g], k, gt_keys[g])
+            logger.warning(
+                "predicted frames %d and %d both match GT frame %r; keeping the first", out[g], k, gt_keys[g]
+            )
             continue
         out[g] = k
     return out

@@ -62,8 +62,10 @@ def table(results: Sequence[ClipMetrics]) -> str:
         rows.append(_mean_row(results))
     cells = [[h for _, h, _ in _COLUMNS]] + [[_cell(row[k], f) for k, _, f in _COLUMNS] for row in rows]
     widths = [max(len(c[i]) for c in cells) for i in range(len(_COLUMNS))]
-    lines = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(cr, widths, strict=True)))
-             for cr in cells]
+    lines = [
+        "  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(cr, widths, strict=True)))
+        for cr in cells
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     if len(results) > 1:
         lines.insert(len(lines) - 1, lines[1])

@@ -105,6 +105,17 @@ def load_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file from its header, without decoding the pixels."""
+    from PIL import Image  # a dependency of scikit-image; only the header is read
+
+    try:
+        with Image.open(path) as im:
+            return int(im.width), int(im.height)
+    except OSError as exc:
+        raise GTError(f"cannot read image {path} ({exc})") from exc
+
+
 def load_images(paths: Sequence[Path], options: ReaderOptions) -> list[np.ndarray] | None:
     """Decode ``paths`` as RGB unless ``options.load_images`` is False (then None)."""
     if not options.load_images:

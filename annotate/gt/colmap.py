@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, limit, load_images, make_extra, natural_key
+from annotate.gt.base import GTError, ReaderOptions, image_size, limit, load_images, make_extra, natural_key
 from stages.common.geometry import scale_intrinsics
 from stages.common.layout import Scene
 
@@ -77,8 +77,12 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         cam = rec.cameras[im.camera_id]
         k = np.array(cam.calibration_matrix(), dtype=np.float64)
         k[:2, 2] -= 0.5
-        if images is not None and (images[i].shape[1], images[i].shape[0]) != (cam.width, cam.height):
-            k = scale_intrinsics(k, images[i].shape[1] / cam.width, images[i].shape[0] / cam.height)
+        if images is not None:
+            iw, ih = images[i].shape[1], images[i].shape[0]
+        else:  # cameras only: the image size from the file header, if the file is there
+            iw, ih = image_size(paths[i]) if paths[i].is_file() else (cam.width, cam.height)
+        if (iw, ih) != (cam.width, cam.height):
+            k = scale_intrinsics(k, iw / cam.width, ih / cam.height)
         ks.append(k)
         cams.append(np.asarray(im.cam_from_world().matrix(), dtype=np.float64))
         extra_idx = list(cam.extra_params_idxs())

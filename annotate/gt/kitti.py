@@ -13,8 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, limit, list_images, load_images, make_extra, output_names
-from annotate.gt.base import rigid_from_c2w
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    limit,
+    list_images,
+    load_images,
+    make_extra,
+    output_names,
+    rigid_from_c2w,
+)
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)

@@ -79,7 +79,9 @@ def parse_calib(path: Path) -> dict[str, float]:
         return out
     kv = dict(line.split("=", 1) for line in path.read_text().splitlines() if "=" in line)
     try:
-        cams = [np.array(re.split(r"[\s;]+", kv[k].strip(" []")), dtype=np.float64).reshape(3, 3) for k in ("cam0", "cam1")]
+        cams = [
+            np.array(re.split(r"[\s;]+", kv[k].strip(" []")), dtype=np.float64).reshape(3, 3) for k in ("cam0", "cam1")
+        ]
         return {
             "fx": cams[0][0, 0],
             "fy": cams[0][1, 1],

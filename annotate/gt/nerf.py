@@ -18,8 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, limit, load_images, make_extra
-from annotate.gt.base import natural_key, output_names, rigid_from_c2w
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    image_size,
+    limit,
+    load_images,
+    make_extra,
+    natural_key,
+    output_names,
+    rigid_from_c2w,
+)
 from stages.common.geometry import scale_intrinsics
 from stages.common.layout import Scene
 
@@ -105,11 +114,11 @@ def read(src: Path, options: ReaderOptions) -> Scene:
     images = load_images(paths, options)
     ks, sizes, dists = zip(*(_intrinsics(meta, f) for _, f in kept), strict=True)
     ks_arr = np.array(ks)
-    if images is not None:  # images resized after calibration (e.g. images_2/): rescale K
-        for i, img in enumerate(images):
-            w, h = sizes[i]
-            if (img.shape[1], img.shape[0]) != (w, h):
-                ks_arr[i] = scale_intrinsics(ks_arr[i], img.shape[1] / w, img.shape[0] / h)
+    for i, p in enumerate(paths):  # images resized after calibration (e.g. images_2/): rescale K
+        iw, ih = (images[i].shape[1], images[i].shape[0]) if images is not None else image_size(p)
+        w, h = sizes[i]
+        if (iw, ih) != (w, h):
+            ks_arr[i] = scale_intrinsics(ks_arr[i], iw / w, ih / h)
     c2w_gl = np.array([np.asarray(f["transform_matrix"], dtype=np.float64) for _, f in kept])
     if c2w_gl.shape[1:] == (3, 4):
         c2w_gl = np.concatenate([c2w_gl, np.broadcast_to([0.0, 0.0, 0.0, 1.0], (len(kept), 1, 4))], axis=1)

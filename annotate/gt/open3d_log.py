@@ -14,8 +14,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, find_image, first_dir, limit, list_images, load_images
-from annotate.gt.base import make_extra, natural_key, output_names, rigid_from_c2w
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    find_image,
+    first_dir,
+    limit,
+    list_images,
+    load_images,
+    make_extra,
+    natural_key,
+    output_names,
+    rigid_from_c2w,
+)
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)

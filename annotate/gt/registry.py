@@ -31,10 +31,7 @@ def _fmt(module: object) -> GTFormat:
 #: Formats by name, in the order ``auto`` tries them: the most specific file signatures first
 #: (middlebury-mvs before strecha, since both may carry a gt/cameras.json).
 READERS: dict[str, GTFormat] = {
-    f.name: f
-    for f in map(
-        _fmt, (unified, colmap, nerf, middlebury_stereo, middlebury_mvs, strecha, kitti, open3d_log)
-    )
+    f.name: f for f in map(_fmt, (unified, colmap, nerf, middlebury_stereo, middlebury_mvs, strecha, kitti, open3d_log))
 }
 FORMAT_NAMES: tuple[str, ...] = (
     "strecha",
@@ -86,9 +83,7 @@ def read_gt(src: str | Path, fmt: str = "auto", options: ReaderOptions | None = 
     return scene
 
 
-def convert(
-    src: str | Path, out: str | Path, fmt: str = "auto", options: ReaderOptions | None = None
-) -> ConvertResult:
+def convert(src: str | Path, out: str | Path, fmt: str = "auto", options: ReaderOptions | None = None) -> ConvertResult:
     """Convert ``src`` to a unified-layout scene at ``out``, written atomically.
 
     An existing ``out`` is replaced only if it is a scene directory or empty, never another folder.

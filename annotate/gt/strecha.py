@@ -22,6 +22,7 @@ from annotate.gt.base import (
     check_image_sizes,
     find_image,
     first_dir,
+    image_size,
     limit,
     load_images,
     make_extra,
@@ -78,10 +79,7 @@ def _from_camera_files(src: Path, options: ReaderOptions) -> Scene:
     ks, cams, dists = [], [], []
     for i, f in enumerate(files):
         k, dist, r_c2w, c, (w, h) = parse_camera_file(f)
-        if images is not None:
-            ih, iw = images[i].shape[:2]
-        else:  # without pixels we cannot know a resize; keep the calibration resolution
-            iw, ih = w, h
+        iw, ih = (images[i].shape[1], images[i].shape[0]) if images is not None else image_size(paths[i])
         ks.append(scale_intrinsics(k, iw / w, ih / h))
         r = r_c2w.T
         cams.append(np.concatenate([r, (-r @ c)[:, None]], axis=1))

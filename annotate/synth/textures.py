@@ -90,7 +90,7 @@ def _noise(size: int = _SIZE, seed: int = 7) -> np.ndarray:
     return (0.15 + 0.75 * (out - lo) / max(hi - lo, 1e-6)).astype(np.float32)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_texture(name: str) -> np.ndarray:
     """The named texture as an (H, W, 3) float32 image in [0, 1]; cached, treat as read-only."""
     if name in PHOTOS_RGB or name in PHOTOS_GREY:

@@ -16,7 +16,7 @@ GL_TO_CV = np.diag([1.0, -1.0, -1.0])
 def to_homogeneous(cam_from_world: np.ndarray) -> np.ndarray:
     """(..., 3, 4) -> (..., 4, 4)."""
     m = np.asarray(cam_from_world, dtype=np.float64)
-    out = np.zeros(m.shape[:-2] + (4, 4))
+    out = np.zeros((*m.shape[:-2], 4, 4))
     out[..., :3, :4] = m[..., :3, :4]
     out[..., 3, 3] = 1.0
     return out

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +22,7 @@ import cv2
 
 from manifests.stage_schemas import INGEST
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
-from stages.ingest.media import MediaError, MediaInfo, content_hash, folder_sizes, probe, read_frames, sample_indices
+from stages.ingest.media import MediaInfo, content_hash, folder_sizes, probe, read_frames, sample_indices
 from stages.registry import register
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,74 @@
+"""The ``annotate`` command line end to end (in-process through ``annotate.cli.main``)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from annotate.cli import COMMANDS, main
+from runner_helpers import make_image_folder, write_list
+
+
+@pytest.fixture()
+def workdir(tmp_path):
+    folders = [make_image_folder(tmp_path / "in" / f"c{i}", n=3, seed=i) for i in range(3)]
+    lst = write_list(tmp_path / "videos.txt", [*folders, tmp_path / "in" / "missing.mp4"])
+    wd = tmp_path / "w"
+    assert main(["-q", "run", str(lst), "-w", str(wd), "-j", "0", "--no-progress", "--set", "ingest.max_side=32"]) == 0
+    return lst, wd
+
+
+def test_every_command_has_help(capsys):
+    for cmd in COMMANDS:
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, "--help"])
+        assert exc.value.code == 0
+    assert "usage" in capsys.readouterr().out
+
+
+def test_status_json_and_rerun_says_nothing_to_do(workdir, capsys):
+    lst, wd = workdir
+    capsys.readouterr()
+    assert main(["status", str(wd), "--json"]) == 0
+    status = json.loads(capsys.readouterr().out)
+    assert set(status) == {"ingest"}
+    assert {k: status["ingest"][k] for k in ("ok", "rejected", "failed")} == {"ok": 3, "rejected": 0, "failed": 1}
+    assert status["ingest"]["seconds"] >= 0
+    assert main(["-q", "run", str(lst), "-w", str(wd), "-j", "0", "--no-progress", "--set", "ingest.max_side=32"]) == 0
+    out = capsys.readouterr().out
+    assert "ran 1 task" in out  # only the failed clip is retried
+    assert main(["status", str(wd)]) == 0
+    assert "MediaNotFound" in capsys.readouterr().out
+
+
+def test_manifest_commands(workdir, capsys):
+    _, wd = workdir
+    capsys.readouterr()
+    assert main(["manifest", "query", str(wd), "SELECT status, count(*) AS n FROM ingest GROUP BY status ORDER BY status", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == [{"status": "failed", "n": 1}, {"status": "ok", "n": 3}]
+    assert main(["manifest", "show", str(wd), "ingest", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(rows) == 4 and all(len(r["clip_id"]) == 36 for r in rows)
+    assert sorted(r["n_frames"] for r in rows if r["status"] == "ok") == [3, 3, 3]
+    assert main(["manifest", "stats", str(wd), "ingest", "--json"]) == 0
+    stats = {s["column"]: s for s in json.loads(capsys.readouterr().out)}
+    assert stats["n_frames"]["min"] == 3 and stats["n_frames"]["nulls"] == 1
+    assert main(["manifest", "validate", str(wd)]) == 0
+    assert "4 current, 0 superseded: ok" in capsys.readouterr().out
+    assert main(["manifest", "compact", str(wd)]) == 0
+    assert main(["manifest", "validate", str(wd), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert report[0]["problems"] == [] and report[0]["files"] == 1 and report[0]["current_rows"] == 4
+
+
+def test_user_errors_are_one_line_exit_2(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope.txt"), "-w", str(tmp_path / "w")]) == 2
+    (tmp_path / "l.txt").write_text("# nothing\n")
+    assert main(["run", str(tmp_path / "l.txt"), "-w", str(tmp_path / "w")]) == 2
+    (tmp_path / "l.txt").write_text(str(tmp_path) + "\n")
+    assert main(["run", str(tmp_path / "l.txt"), "--stage", "bogus"]) == 2
+    assert main(["run", str(tmp_path / "l.txt"), "--set", "ingest.max_frames=many"]) == 2
+    assert main(["run", str(tmp_path / "l.txt"), "--set", "ingest.nosuchkey=1"]) == 2
+    assert main(["status", str(tmp_path / "empty")]) == 2
+    assert main(["manifest", "query", str(tmp_path), "SELEC nonsense"]) == 2
