@@ -54,7 +54,7 @@ def configured_pipeline(config: RunConfig) -> dict[str, Stage]:
     """Every registered stage, configured, in topological order."""
     load_builtin_stages()
     load_plugins(config.plugins)
-    stages = registered()
+    stages = registered(config.plugins)
     return build_pipeline(stages, config.stages, stages)
 
 

@@ -46,9 +46,17 @@ def load_plugins(modules: Iterable[str]) -> None:
             raise DAGError(f"cannot import plugin module {mod!r}: {exc}") from exc
 
 
-def registered() -> dict[str, type[Stage]]:
-    """All registered stage classes, in topological order (upstream first, ties by registration)."""
-    return {name: _REGISTRY[name] for name in topological_order(_REGISTRY)}
+def registered(plugins: Iterable[str] | None = None) -> dict[str, type[Stage]]:
+    """Registered stage classes in topological order (upstream first, ties by registration).
+
+    With ``plugins``, only the built-in stages and those defined in the named plugin modules (or their
+    submodules): a run's pipeline is what its config names, not whatever happens to be imported.
+    """
+    stages = dict(_REGISTRY)
+    if plugins is not None:
+        allowed = (*BUILTIN_MODULES, *plugins)
+        stages = {n: c for n, c in stages.items() if any(c.__module__ == m or c.__module__.startswith(m + ".") for m in allowed)}
+    return {name: stages[name] for name in topological_order(stages)}
 
 
 def topological_order(stages: Mapping[str, type[Stage]]) -> list[str]:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
+from runner_helpers import make_image_folder, write_list
 
 from annotate.cli import COMMANDS, main
-from runner_helpers import make_image_folder, write_list
 
 
 @pytest.fixture()

@@ -154,10 +154,12 @@ def test_sigkill_at_three_points_then_rerun_equals_uninterrupted(tmp_path):
     points = [
         lambda: parts(wd, "ingest") >= 1,  # early: during ingest
         lambda: parts(wd, "colorstats") >= 2,  # in the middle stage
-        lambda: parts(wd, "summary") >= 1 + parts(wd, "summary") * 0 and parts(wd, "summary") >= 2,  # late
+        lambda: parts(wd, "summary") >= 2,  # late: some clips finished, others in flight
     ]
     killed = [_kill_when(cmd, env, cond) for cond in points]
-    assert any(killed)
+    assert killed == [True, True, True]  # each run was killed before it could finish
+    mid = workdir_snapshot(wd)
+    assert len(mid["rows"]["summary"]) < 6  # the killed runs really left work undone
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     assert done.returncode == 0
     got = workdir_snapshot(wd)

@@ -11,7 +11,7 @@ import fcntl
 import heapq
 import logging
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +27,6 @@ from stages.registry import ancestors
 
 log = logging.getLogger(__name__)
 
-MAX_ATTEMPTS_LOST = 2  # a task whose worker dies this many times becomes a failed row
 
 
 class WorkdirLocked(RuntimeError):
@@ -159,9 +158,9 @@ class Driver:
             return name, ""
         return None, "done"
 
-    def _task(self, clip: ClipInput, name: str, rows: Mapping[str, Mapping[str, dict[str, Any]]], attempt: int = 0) -> Task:
+    def _task(self, clip: ClipInput, name: str, rows: Mapping[str, Mapping[str, dict[str, Any]]]) -> Task:
         upstream = {dep: rows[dep][clip.clip_id] for dep in self.ancestors[name]}
-        return Task(clip, self.pipeline[name], self.hashes[name], str(self.workdir), upstream, attempt)
+        return Task(clip, self.pipeline[name], self.hashes[name], str(self.workdir), upstream)
 
     # -- running ------------------------------------------------------------------------------------
     def run(self, clips: Sequence[ClipInput]) -> RunSummary:
@@ -190,29 +189,39 @@ class Driver:
 
         progress = Progress(self.selected, todo, enabled=self.progress_enabled)
         in_flight: dict[Any, Task] = {}
-        attempts: dict[tuple[str, str], int] = {}
+        # Tasks whose worker died. When a pool worker dies every task in flight is lost with it, so the
+        # culprit is unknown: suspects are rerun one at a time, alone; a task lost while alone failed.
+        suspects: deque[Task] = deque()
+        solo: Task | None = None
+
+        def push(clip_id: str, name: str) -> None:
+            heapq.heappush(ready, (-stage_index[name], order[clip_id], clip_id, name))
+
         try:
-            while ready or in_flight:
-                while ready and len(in_flight) < self.executor.slots:
+            while ready or in_flight or suspects:
+                if suspects and not in_flight:
+                    solo = suspects.popleft()
+                    in_flight[self.executor.submit(solo)] = solo
+                while solo is None and not suspects and ready and len(in_flight) < self.executor.slots:
                     _, _, clip_id, name = heapq.heappop(ready)
-                    task = self._task(by_id[clip_id], name, rows, attempts.get((clip_id, name), 0))
+                    task = self._task(by_id[clip_id], name, rows)
                     in_flight[self.executor.submit(task)] = task
                 for handle in self.executor.wait(in_flight.keys(), timeout=1.0):
                     task = in_flight.pop(handle)
+                    was_solo, solo = task is solo, None if task is solo else solo
                     try:
                         row = self.executor.result(handle)
                     except WorkerLost as exc:
-                        attempts[task.key] = task.attempt + 1
-                        if attempts[task.key] < MAX_ATTEMPTS_LOST:
-                            log.warning("%s on %s: %s; retrying", task.stage.name, task.clip.source, exc)
-                            heapq.heappush(ready, (-stage_index[task.stage.name], order[task.clip.clip_id], task.clip.clip_id, task.stage.name))
+                        if not was_solo:
+                            log.warning("%s on %s: %s; will retry it alone", task.stage.name, task.clip.source, exc)
+                            suspects.append(task)
                             continue
-                        row = failed_row(task, "WorkerLost", str(exc))
+                        row = failed_row(task, "WorkerLost", f"{exc} (the task was running alone)")
                     self._record(row, rows, summary, progress)
                     if row["status"] == Status.OK.value:
                         nxt, _ = self._next_stage(task.clip.clip_id, rows)
                         if nxt is not None:
-                            heapq.heappush(ready, (-stage_index[nxt], order[task.clip.clip_id], task.clip.clip_id, nxt))
+                            push(task.clip.clip_id, nxt)
                     else:
                         progress.drop_downstream(task.stage.name)
         finally:

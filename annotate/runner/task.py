@@ -34,7 +34,6 @@ class Task:
     config_hash: str
     workdir: str
     upstream_rows: dict[str, dict[str, Any]] = field(default_factory=dict)
-    attempt: int = 0
 
     @property
     def key(self) -> tuple[str, str]:

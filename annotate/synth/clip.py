@@ -130,7 +130,9 @@ def render_preset(
                 s = (k + off) / (n_s - 1)
                 kk = shot.lens.intrinsics(s, width, height)
                 cam = shot.camera.cam_from_world(s)
-                view = render_view(geom, (k + off) / p.fps, kk, cam, width, height, supersample if len(offsets) == 1 else 1)
+                view = render_view(
+                    geom, (k + off) / p.fps, kk, cam, width, height, supersample if len(offsets) == 1 else 1
+                )
                 acc += view.image
                 if j_off == len(offsets) // 2:  # the centre sub-frame (offset 0) carries the ground truth
                     depths.append(view.depth)

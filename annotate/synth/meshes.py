@@ -16,6 +16,12 @@ RGB = tuple[float, float, float]
 WHITE: RGB = (1.0, 1.0, 1.0)
 
 
+def as_rgb(values: Sequence[float] | np.ndarray) -> RGB:
+    """Three floats as an RGB tint tuple."""
+    r, g, b = (float(x) for x in values)
+    return (r, g, b)
+
+
 @dataclass(frozen=True, eq=False)
 class Mesh:
     """A textured triangle mesh.
@@ -75,9 +81,13 @@ def wall(
     return quad((ax, ay, z1), (bx - ax, by - ay, 0.0), (0.0, 0.0, -height), texture, tiles, tint)
 
 
-def floor(x0: float, x1: float, y0: float, y1: float, texture: str, tile_m: float, z: float = 0.0, tint: RGB = WHITE) -> Mesh:
+def floor(
+    x0: float, x1: float, y0: float, y1: float, texture: str, tile_m: float, z: float = 0.0, tint: RGB = WHITE
+) -> Mesh:
     """A horizontal rectangle at height z with the texture repeating every ``tile_m`` metres."""
-    return quad((x0, y1, z), (x1 - x0, 0.0, 0.0), (0.0, y0 - y1, 0.0), texture, ((x1 - x0) / tile_m, (y1 - y0) / tile_m), tint)
+    return quad(
+        (x0, y1, z), (x1 - x0, 0.0, 0.0), (0.0, y0 - y1, 0.0), texture, ((x1 - x0) / tile_m, (y1 - y0) / tile_m), tint
+    )
 
 
 def box(
@@ -125,7 +135,14 @@ def revolve(
     return Mesh(verts, tris, uv[tris], texture, tint)
 
 
-def cylinder(radius: float, height: float, texture: str, segments: int = 32, tiles: tuple[float, float] = (1.0, 1.0), tint: RGB = WHITE) -> Mesh:
+def cylinder(
+    radius: float,
+    height: float,
+    texture: str,
+    segments: int = 32,
+    tiles: tuple[float, float] = (1.0, 1.0),
+    tint: RGB = WHITE,
+) -> Mesh:
     """A closed cylinder standing on z = 0 (caps included), axis z."""
     profile = np.array([[0.0, height], [radius, height], [radius, 0.0], [0.0, 0.0]])
     return revolve(profile, texture, segments, tiles, tint)

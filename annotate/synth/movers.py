@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from annotate.synth.meshes import Mesh, box, capsule, rot_z
+from annotate.synth.meshes import Mesh, as_rgb, box, capsule, rot_z
 
 Vec2 = tuple[float, float]
 PERSON_TEXTURES = ("astronaut", "chelsea", "coffee", "cat", "rocket", "immunohistochemistry", "noise")
@@ -76,10 +76,10 @@ def person_mesh(rng: np.random.Generator) -> Mesh:
     """A person-sized textured object: a capsule (0.5 m wide, ~1.8 m tall) or a box of similar size."""
     texture = str(rng.choice(PERSON_TEXTURES))
     height = float(rng.uniform(1.6, 1.9))
-    tint = tuple(float(x) for x in rng.uniform(0.75, 1.0, 3))
+    tint = as_rgb(rng.uniform(0.75, 1.0, 3))
     if rng.random() < 0.6:
-        return capsule(0.25, height, texture, tint=tint)  # type: ignore[arg-type]
-    return box((0.0, 0.0, 0.0), (0.35, 0.5, height), texture, tint=tint)  # type: ignore[arg-type]
+        return capsule(0.25, height, texture, tint=tint)
+    return box((0.0, 0.0, 0.0), (0.35, 0.5, height), texture, tint=tint)
 
 
 def random_people(

@@ -65,8 +65,12 @@ class SceneGeometry:
         self.world = world
         self.bank = bank
         movers = [mv.mesh for mv in world.movers]
+        # per-triangle materials, static meshes first, then movers (the order of the geometry ids)
         tex, uv, tint, dens = _material_arrays([*world.static, *movers], bank)
-        self.tri_tex, self.tri_uv, self.tri_tint, self.tri_density = tex, uv.astype(np.float32), tint, dens.astype(np.float32)
+        self.tri_tex = tex
+        self.tri_uv = uv.astype(np.float32)
+        self.tri_tint = tint
+        self.tri_density = dens.astype(np.float32)
         self._static = merge_same_material(world.static)  # geometry only: materials live in the arrays above
         counts = np.array([len(self._static.triangles), *[len(m.triangles) for m in movers]])
         self.geom_offset = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
@@ -89,7 +93,9 @@ class SceneGeometry:
         return scene
 
 
-def rays_through(k: np.ndarray, cam_from_world: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rays_through(
+    k: np.ndarray, cam_from_world: np.ndarray, u: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """World rays through image points (u, v) (any equal shapes S, pixels, pixel centres at integers).
 
     Returns (rays (*S, 6) float32 [origin, direction] with direction = R^T K^-1 [u, v, 1];
@@ -137,7 +143,9 @@ def _sky(dirs: np.ndarray) -> np.ndarray:
     return SKY_HORIZON * (1 - a) + SKY_ZENITH * a
 
 
-def _shade(geom: SceneGeometry, scene, rays: np.ndarray, hit: dict, focal: float, shadows: bool) -> tuple[np.ndarray, ...]:
+def _shade(
+    geom: SceneGeometry, scene, rays: np.ndarray, hit: dict, focal: float, shadows: bool
+) -> tuple[np.ndarray, ...]:
     """Shade flat rays (M, 6) from their cast_rays result (numpy arrays). ``focal``: pixels per unit
     tangent, sets the mip level. Returns colour (M, 3) float32, camera-facing normal (M, 3) and the
     direct-light factor (M,) (0 in shadow and for sky)."""

@@ -1,9 +1,19 @@
-"""Encode frames to an mp4 with PyAV (H.264 via libx264 when this build has it, else MPEG-4 part 2)."""
+"""Encode frames to an mp4 with PyAV (H.264 via libx264 when this build has it, else MPEG-4 part 2).
+
+Measured here (PyAV 18.1.1's libx264, threads=1): identical frames encoded inside a process that has
+run Open3D's ray caster gave different bytes from run to run, while a fresh process always gave the
+same bytes. :func:`encode_png_dir` therefore encodes in a fresh interpreter, which makes the mp4 a
+pure function of the lossless frames (the pipeline hashes video content into clip ids).
+"""
 
 from __future__ import annotations
 
+import argparse
 import logging
-from collections.abc import Iterable
+import os
+import subprocess
+import sys
+from collections.abc import Iterable, Sequence
 from fractions import Fraction
 from pathlib import Path
 
@@ -57,3 +67,48 @@ def decode_frames(path: str | Path) -> np.ndarray:
     """All frames of the first video stream as (N, H, W, 3) uint8 RGB."""
     with av.open(str(path)) as container:
         return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
+
+
+def encode_png_dir(frames_dir: str | Path, path: str | Path, fps: float, crf: int = 12) -> str:
+    """Encode the ``*.png`` frames of ``frames_dir`` (file-name order) to ``path`` in a fresh Python
+    process (see the module docstring). Returns the codec used; RuntimeError if encoding failed."""
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
+    cmd = [
+        sys.executable,
+        "-m",
+        "annotate.synth.video",
+        str(frames_dir),
+        str(path),
+        "--fps",
+        repr(float(fps)),
+        "--crf",
+        str(crf),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"encoding {frames_dir} -> {path} failed: {proc.stderr.strip()[-2000:]}")
+    return proc.stdout.strip()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m annotate.synth.video FRAMES_DIR OUT.mp4 --fps F``: the worker of :func:`encode_png_dir`."""
+    import cv2
+
+    ap = argparse.ArgumentParser(prog="python -m annotate.synth.video", description="encode a PNG folder to mp4")
+    ap.add_argument("frames_dir", type=Path)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--fps", type=float, required=True)
+    ap.add_argument("--crf", type=int, default=12)
+    args = ap.parse_args(argv)
+    files = sorted(args.frames_dir.glob("*.png"))
+    if not files:
+        ap.error(f"no PNG frames in {args.frames_dir}")
+    frames = (cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for f in files)
+    print(encode_mp4(args.out, frames, args.fps, args.crf))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

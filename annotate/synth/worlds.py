@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from annotate.synth.meshes import RGB, Mesh, box, cylinder, floor, sphere, wall
+from annotate.synth.meshes import RGB, Mesh, as_rgb, box, cylinder, floor, sphere, wall
 from annotate.synth.movers import Mover, random_people
 from annotate.synth.textures import PHOTOS_GREY, PHOTOS_RGB
 
@@ -34,15 +34,16 @@ class World:
 def _tint(rng: np.random.Generator, texture: str) -> RGB:
     """Grey photos get a random colour; colour photos stay close to their own colours."""
     lo = 0.45 if texture in PHOTOS_GREY else 0.85
-    r, g, b = rng.uniform(lo, 1.0, 3)
-    return (float(r), float(g), float(b))
+    return as_rgb(rng.uniform(lo, 1.0, 3))
 
 
 def _pick(rng: np.random.Generator, names: tuple[str, ...]) -> str:
     return str(rng.choice(names))
 
 
-def _panels(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, n: int, z1: float, names: tuple[str, ...]) -> list[Mesh]:
+def _panels(
+    rng: np.random.Generator, a: np.ndarray, b: np.ndarray, n: int, z1: float, names: tuple[str, ...]
+) -> list[Mesh]:
     """A wall from ground point a to b split into n panels of different textures."""
     out = []
     for i in range(n):
@@ -71,7 +72,9 @@ def _clutter(rng: np.random.Generator, n: int, radius: float, names: tuple[str, 
                 meshes.append(box((x, y, size[2]), top, tex2, float(rng.uniform(0, np.pi)), tint=_tint(rng, tex2)))
         elif kind == 1:
             r, h = rng.uniform(0.15, 0.45), rng.uniform(0.5, 1.8)
-            meshes.append(cylinder(r, h, tex, tiles=(2.0, 1.0), tint=tint).transformed(np.eye(3), np.array([x, y, 0.0])))
+            meshes.append(
+                cylinder(r, h, tex, tiles=(2.0, 1.0), tint=tint).transformed(np.eye(3), np.array([x, y, 0.0]))
+            )
         else:
             r = rng.uniform(0.2, 0.55)
             z = r + (rng.uniform(0.0, 0.8) if rng.random() < 0.3 else 0.0)
@@ -114,7 +117,15 @@ def street(rng: np.random.Generator, n_movers: int = 0) -> World:
         tex = _pick(rng, OBJECTS)
         if rng.random() < 0.5:
             size = rng.uniform([0.4, 0.4, 0.4], [0.9, 1.2, 1.2])
-            static.append(box((side * (2.45 - size[0] / 2), yy, 0.0), size, tex, float(rng.uniform(-0.3, 0.3)), tint=_tint(rng, tex)))
+            static.append(
+                box(
+                    (side * (2.45 - size[0] / 2), yy, 0.0),
+                    size,
+                    tex,
+                    float(rng.uniform(-0.3, 0.3)),
+                    tint=_tint(rng, tex),
+                )
+            )
         else:
             pole = cylinder(0.08, float(rng.uniform(2.5, 4.0)), tex, 12, (1.0, 4.0), _tint(rng, tex))
             static.append(pole.transformed(np.eye(3), np.array([side * 2.2, yy, 0.0])))
@@ -136,14 +147,16 @@ def plaza(rng: np.random.Generator, n_movers: int = 0) -> World:
     for _ in range(5):
         tex = _pick(rng, OBJECTS)
         pole = cylinder(0.1, 3.0, tex, 12, (1.0, 4.0), _tint(rng, tex))
-        static.append(pole.transformed(np.eye(3), np.array([float(rng.uniform(-8, 8)), float(rng.uniform(-1, 9)), 0.0])))
+        static.append(
+            pole.transformed(np.eye(3), np.array([float(rng.uniform(-8, 8)), float(rng.uniform(-1, 9)), 0.0]))
+        )
     return World("plaza", static, random_people(rng, n_movers, (-3.0, 3.0, -2.0, 5.0)))
 
 
 def flat_room(rng: np.random.Generator, n_movers: int = 0) -> World:
     """The room layout with every surface a single flat colour (no texture): a textureless scene."""
     base = room(rng, n_movers)
-    static = [Mesh(m.vertices, m.triangles, m.uvs, "flat", tuple(float(x) for x in rng.uniform(0.35, 0.9, 3))) for m in base.static]  # type: ignore[arg-type]
+    static = [Mesh(m.vertices, m.triangles, m.uvs, "flat", as_rgb(rng.uniform(0.35, 0.9, 3))) for m in base.static]
     return World("flat_room", static, base.movers)
 
 

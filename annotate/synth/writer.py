@@ -30,7 +30,7 @@ import numpy as np
 
 from annotate.synth.clip import DEFAULT_SIZE, SYNTH_VERSION, SynthClip, render_preset
 from annotate.synth.presets import PRESET_NAMES, get_preset
-from annotate.synth.video import encode_mp4
+from annotate.synth.video import encode_png_dir
 from stages.common.layout import write_scene
 
 logger = logging.getLogger(__name__)
@@ -83,7 +83,7 @@ def write_clip(out: str | Path, clip: SynthClip) -> ClipPaths:
             if not cv2.imwrite(str(frames / fname), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                 raise OSError(f"could not write {frames / fname}")
         write_scene(stage / "gt", clip.to_scene())
-        codec = encode_mp4(stage / "video.mp4", clip.images, clip.fps)
+        codec = encode_png_dir(frames, stage / "video.mp4", clip.fps)
         logger.debug("%s: encoded %d frames with %s", clip.name, len(clip), codec)
         # Commit: drop the old video first (the clip is incomplete from here), the video last.
         paths.video.unlink(missing_ok=True)
@@ -158,8 +158,13 @@ def write_lists(out: str | Path) -> tuple[Path, Path]:
     names.sort(key=lambda n: (order.get(n, len(order)), n))
     header = "# synthetic clips with exact ground truth in gt/<name>/ (written by `annotate synth`)\n"
     videos, frames = out / "videos.txt", out / "frames.txt"
-    _atomic_text(videos, header + "# one video per line, relative to this file\n" + "".join(f"videos/{n}.mp4\n" for n in names))
-    _atomic_text(frames, header + "# one frame folder per line, relative to this file\n" + "".join(f"frames/{n}\n" for n in names))
+    _atomic_text(
+        videos, header + "# one video per line, relative to this file\n" + "".join(f"videos/{n}.mp4\n" for n in names)
+    )
+    _atomic_text(
+        frames,
+        header + "# one frame folder per line, relative to this file\n" + "".join(f"frames/{n}\n" for n in names),
+    )
     return videos, frames
 
 
