@@ -45,8 +45,13 @@ def _one(source: str, queue) -> None:
         row = execute(Task(ClipInput("bench", source), stage, "bench", wd))
         seconds = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    queue.put({"row": {k: row[k] for k in ("status", "error", "n_source_frames", "n_frames", "width", "height")},
-               "seconds": seconds, "peak_mb": peak_mb})
+    queue.put(
+        {
+            "row": {k: row[k] for k in ("status", "error", "n_source_frames", "n_frames", "width", "height")},
+            "seconds": seconds,
+            "peak_mb": peak_mb,
+        }
+    )
 
 
 def measure(source: Path) -> dict:
@@ -82,10 +87,14 @@ def main() -> int:
         print(json.dumps(results, indent=1))
         return 0
     print("ingest stage, default config (max_side 640, 6 fps, <= 64 frames), one process per source")
-    print(f"{'source':<58} {'src fr':>6} {'out':>4} {'size':>9} {'s':>6} {'src fr/s':>9} {'out fr/s':>9} {'peak MB':>8}")
+    print(
+        f"{'source':<58} {'src fr':>6} {'out':>4} {'size':>9} {'s':>6} {'src fr/s':>9} {'out fr/s':>9} {'peak MB':>8}"
+    )
     for r in results:
-        print(f"{r['source']:<58} {r['source_frames']:>6} {r['written_frames']:>4} {r['size']:>9} {r['seconds']:>6.2f} "
-              f"{r['source_fps']:>9.1f} {r['written_fps']:>9.1f} {r['peak_rss_mb']:>8}")
+        print(
+            f"{r['source']:<58} {r['source_frames']:>6} {r['written_frames']:>4} {r['size']:>9} {r['seconds']:>6.2f} "
+            f"{r['source_fps']:>9.1f} {r['written_fps']:>9.1f} {r['peak_rss_mb']:>8}"
+        )
     tot_src = sum(r["source_frames"] or 0 for r in results)
     tot_s = sum(r["seconds"] for r in results)
     print(f"total: {tot_src} source frames in {tot_s:.1f} s = {tot_src / tot_s:.1f} source frames/s on one core")

@@ -101,7 +101,11 @@ def validate_stage(workdir: Path, stage: str) -> ValidationReport:
         schema = get_schema(stage)
     except SchemaError as exc:
         return ValidationReport(stage, len(files), 0, 0, 0, [str(exc)])
-    stray = [p.name for p in manifest_dir(workdir, stage).glob("*") if p.is_file() and p not in files and not p.name.startswith(".")]
+    stray = [
+        p.name
+        for p in manifest_dir(workdir, stage).glob("*")
+        if p.is_file() and p not in files and not p.name.startswith(".")
+    ]
     if stray:
         problems.append(f"unexpected files: {stray[:5]}")
     try:
@@ -120,7 +124,9 @@ def validate_stage(workdir: Path, stage: str) -> ValidationReport:
             problems.append(f"clip {r['clip_id']}: artifact dir {r['artifact_dir']} is missing")
         if r["schema_version"] != int(schema.metadata[b"schema_version"]):
             problems.append(f"clip {r['clip_id']}: schema_version {r['schema_version']}")
-    return ValidationReport(stage, len(files), table.num_rows, latest.num_rows, table.num_rows - latest.num_rows, problems)
+    return ValidationReport(
+        stage, len(files), table.num_rows, latest.num_rows, table.num_rows - latest.num_rows, problems
+    )
 
 
 def comparable(table: pa.Table, drop: Sequence[str] = TIMING_COLUMNS) -> list[dict[str, Any]]:

@@ -55,7 +55,11 @@ def registered(plugins: Iterable[str] | None = None) -> dict[str, type[Stage]]:
     stages = dict(_REGISTRY)
     if plugins is not None:
         allowed = (*BUILTIN_MODULES, *plugins)
-        stages = {n: c for n, c in stages.items() if any(c.__module__ == m or c.__module__.startswith(m + ".") for m in allowed)}
+        stages = {
+            n: c
+            for n, c in stages.items()
+            if any(c.__module__ == m or c.__module__.startswith(m + ".") for m in allowed)
+        }
     return {name: stages[name] for name in topological_order(stages)}
 
 

@@ -45,7 +45,18 @@ def test_status_json_and_rerun_says_nothing_to_do(workdir, capsys):
 def test_manifest_commands(workdir, capsys):
     _, wd = workdir
     capsys.readouterr()
-    assert main(["manifest", "query", str(wd), "SELECT status, count(*) AS n FROM ingest GROUP BY status ORDER BY status", "--json"]) == 0
+    assert (
+        main(
+            [
+                "manifest",
+                "query",
+                str(wd),
+                "SELECT status, count(*) AS n FROM ingest GROUP BY status ORDER BY status",
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out) == [{"status": "failed", "n": 1}, {"status": "ok", "n": 3}]
     assert main(["manifest", "show", str(wd), "ingest", "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]

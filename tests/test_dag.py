@@ -33,7 +33,10 @@ def _stage(stage_name, deps=()):
     return S
 
 
-DAG = {s.name: s for s in [_stage("a"), _stage("b", ["a"]), _stage("c", ["b"]), _stage("d", ["a"]), _stage("e", ["c", "d"])]}
+DAG = {
+    s.name: s
+    for s in [_stage("a"), _stage("b", ["a"]), _stage("c", ["b"]), _stage("d", ["a"]), _stage("e", ["c", "d"])]
+}
 
 
 def test_topological_order_and_selection():

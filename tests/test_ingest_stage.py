@@ -37,7 +37,9 @@ def run_ingest(workdir: Path, list_file: Path, config=None):
     pipeline = configured_pipeline(RunConfig(stages={"ingest": config or {}}))
     executor = make_executor("local", 0)
     summary = Driver(pipeline, select("ingest", pipeline), workdir, executor).run(parse_list(list_file))
-    rows = {r["source"]: r for r in read_latest(workdir, "ingest").to_pylist() if "duplicate" not in (r["reason"] or "")}
+    rows = {
+        r["source"]: r for r in read_latest(workdir, "ingest").to_pylist() if "duplicate" not in (r["reason"] or "")
+    }
     return summary, rows
 
 
@@ -55,7 +57,9 @@ def test_every_shared_case_ingests_with_its_frame_count_and_size(shared_data, tm
             assert row["scale"] == pytest.approx(row["width"] / size[0], abs=1e-9)
         assert len(row["content_hash"]) == 64
         frames = json.loads((tmp_path / "w" / row["artifact_dir"] / "frames.json").read_text())
-        assert len(frames) == row["n_frames"] == len(list((tmp_path / "w" / row["artifact_dir"] / "frames").glob("*.png")))
+        assert (
+            len(frames) == row["n_frames"] == len(list((tmp_path / "w" / row["artifact_dir"] / "frames").glob("*.png")))
+        )
         if kind == "video":
             fps = row["fps"]
             expected = min(64, max(round(n_src / fps * 6.0), min(24, n_src)))
@@ -85,8 +89,20 @@ def test_bad_inputs_each_give_a_row_and_the_run_goes_on(shared_data, tmp_path):
     (d / "doc.txt").write_text("x")
     lst = write_list(
         tmp_path / "videos.txt",
-        ["in/good", "in/missing.mp4", "in/empty.mp4", "in/notes.mp4", "in/truncated.mp4", "in/one_frame.mp4",
-         "in/single", "in/has_corrupt", "in/empty_dir", "in/doc.txt", "  in/good  ", "# a comment line"],
+        [
+            "in/good",
+            "in/missing.mp4",
+            "in/empty.mp4",
+            "in/notes.mp4",
+            "in/truncated.mp4",
+            "in/one_frame.mp4",
+            "in/single",
+            "in/has_corrupt",
+            "in/empty_dir",
+            "in/doc.txt",
+            "  in/good  ",
+            "# a comment line",
+        ],
     )
     summary, rows = run_ingest(tmp_path / "w", lst)
     assert summary.tasks_run == 11
@@ -127,5 +143,7 @@ def test_sampling_options_and_relative_paths(shared_data, tmp_path):
     steps = np.diff([f["source"] for f in frames])
     assert set(steps.tolist()) <= {12, 13}  # 25 fps -> 2 fps
     _, rows = run_ingest(tmp_path / "w2", lst, {"target_fps": None, "stride": 5, "max_frames": 30})
-    frames = json.loads((tmp_path / "w2" / rows[str((tmp_path / "bikes.mp4").resolve())]["artifact_dir"] / "frames.json").read_text())
+    frames = json.loads(
+        (tmp_path / "w2" / rows[str((tmp_path / "bikes.mp4").resolve())]["artifact_dir"] / "frames.json").read_text()
+    )
     assert len(frames) == 30 and frames[0]["source"] == 0 and frames[-1]["source"] == 245

@@ -110,8 +110,26 @@ def test_one_run_per_workdir(tmp_path):
 
 def _cli(list_file, wd, *extra):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    cmd = [sys.executable, "-m", "annotate", "-q", "run", str(list_file), "-w", str(wd), "--plugin", "plugin_stages",
-           "--set", "ingest.max_side=64", "--no-progress", "--flush-seconds", "0", "-j", "2", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "annotate",
+        "-q",
+        "run",
+        str(list_file),
+        "-w",
+        str(wd),
+        "--plugin",
+        "plugin_stages",
+        "--set",
+        "ingest.max_side=64",
+        "--no-progress",
+        "--flush-seconds",
+        "0",
+        "-j",
+        "2",
+        *extra,
+    ]
     return cmd, env
 
 

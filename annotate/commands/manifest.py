@@ -68,7 +68,9 @@ def _check_stage(workdir: Path, stage: str) -> None:
     from annotate.cli import CLIError
 
     if stage not in stages_in(workdir):
-        raise CLIError(f"{workdir} has no manifest for stage {stage!r}; present: {', '.join(stages_in(workdir)) or 'none'}")
+        raise CLIError(
+            f"{workdir} has no manifest for stage {stage!r}; present: {', '.join(stages_in(workdir)) or 'none'}"
+        )
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -108,7 +110,9 @@ def _validate(args: argparse.Namespace) -> int:
     else:
         for r in reports:
             state = "ok" if not r.problems else f"{len(r.problems)} problem(s)"
-            print(f"{r.stage}: {r.files} file(s), {r.rows} row(s), {r.current_rows} current, {r.superseded_rows} superseded: {state}")
+            print(
+                f"{r.stage}: {r.files} file(s), {r.rows} row(s), {r.current_rows} current, {r.superseded_rows} superseded: {state}"
+            )
             for p in r.problems[:20]:
                 print(f"  {p}")
     return 1 if bad else 0

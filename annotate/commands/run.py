@@ -32,16 +32,37 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stage", default="all", help="all | NAME | A,B | NAME+ (NAME and downstream); default all")
     p.add_argument("--workdir", "-w", default=DEFAULT_WORKDIR, help=f"output folder (default ./{DEFAULT_WORKDIR})")
     p.add_argument("--config", "-c", help="TOML file: one [stage] table of settings per stage, plugins = [...]")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
-                   help="override one stage setting (repeatable)")
-    p.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="MODULE",
-                   help="import MODULE, which registers extra stages (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="STAGE.KEY=VALUE",
+        help="override one stage setting (repeatable)",
+    )
+    p.add_argument(
+        "--plugin",
+        dest="plugins",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import MODULE, which registers extra stages (repeatable)",
+    )
     p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--workers", "-j", type=int, default=min(4, os.cpu_count() or 1),
-                   help="local: worker processes (0 = run in this process); ray: CPUs of a new local instance")
+    p.add_argument(
+        "--workers",
+        "-j",
+        type=int,
+        default=min(4, os.cpu_count() or 1),
+        help="local: worker processes (0 = run in this process); ray: CPUs of a new local instance",
+    )
     p.add_argument("--ray-address", help="address of a running Ray cluster (e.g. auto); default: start a local one")
-    p.add_argument("--flush-seconds", type=float, default=5.0,
-                   help="write finished rows to the manifest at least this often (0 = after every clip)")
+    p.add_argument(
+        "--flush-seconds",
+        type=float,
+        default=5.0,
+        help="write finished rows to the manifest at least this often (0 = after every clip)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     p.set_defaults(func=run)
@@ -70,8 +91,12 @@ def run(args: argparse.Namespace) -> int:
             executor = make_executor(args.executor, args.workers, args.ray_address, verbosity=-1)
             try:
                 driver = Driver(
-                    pipeline, selected, workdir, executor,
-                    progress=not args.no_progress, flush_seconds=args.flush_seconds,
+                    pipeline,
+                    selected,
+                    workdir,
+                    executor,
+                    progress=not args.no_progress,
+                    flush_seconds=args.flush_seconds,
                 )
                 summary = driver.run(clips)
             finally:

@@ -12,7 +12,9 @@ from manifests.inspect import stage_status, stages_in
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="per-stage counts and top failure reasons of a workdir")
     p.add_argument("workdir")
-    p.add_argument("--json", action="store_true", help='print {"<stage>": {"ok": n, "rejected": n, "failed": n, "seconds": s}}')
+    p.add_argument(
+        "--json", action="store_true", help='print {"<stage>": {"ok": n, "rejected": n, "failed": n, "seconds": s}}'
+    )
     p.set_defaults(func=status)
 
 
@@ -24,7 +26,11 @@ def status(args: argparse.Namespace) -> int:
         raise CLIError(f"{workdir} has no manifests (not an annotate workdir, or nothing has run yet)")
     stats = [stage_status(workdir, s) for s in stages_in(workdir)]
     if args.json:
-        print(json.dumps({s.stage: {"ok": s.ok, "rejected": s.rejected, "failed": s.failed, "seconds": s.seconds} for s in stats}))
+        print(
+            json.dumps(
+                {s.stage: {"ok": s.ok, "rejected": s.rejected, "failed": s.failed, "seconds": s.seconds} for s in stats}
+            )
+        )
         return 0
     print(f"{'stage':<12} {'ok':>6} {'rejected':>9} {'failed':>7} {'seconds':>10}")
     for s in stats:

@@ -28,7 +28,6 @@ from stages.registry import ancestors
 log = logging.getLogger(__name__)
 
 
-
 class WorkdirLocked(RuntimeError):
     """Another run holds the workdir."""
 
@@ -127,7 +126,9 @@ class Driver:
         self.workdir = Path(workdir).resolve()
         self.executor = executor
         self.hashes = config_hashes(self.pipeline)
-        self.ancestors = {name: ancestors(name, {n: type(s) for n, s in self.pipeline.items()}) for name in self.pipeline}
+        self.ancestors = {
+            name: ancestors(name, {n: type(s) for n, s in self.pipeline.items()}) for name in self.pipeline
+        }
         self.writer = _ManifestWriter(self.workdir, flush_seconds, flush_rows)
         self.progress_enabled = progress
         for name, stage in self.pipeline.items():
@@ -242,4 +243,3 @@ class Driver:
         progress.update(stage, row["status"])
         if row["status"] == Status.FAILED.value:
             log.warning("%s failed on %s: %s: %s", stage, row["source"], row["error_type"], row["error"])
-

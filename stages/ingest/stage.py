@@ -91,7 +91,9 @@ class IngestStage(Stage):
             "uniform_size": info.uniform_size,
         }
         if info.n_frames < cfg.min_frames:
-            return StageResult.rejected(f"{info.n_frames} frame(s) in the source; at least {cfg.min_frames} needed", **columns)
+            return StageResult.rejected(
+                f"{info.n_frames} frame(s) in the source; at least {cfg.min_frames} needed", **columns
+            )
         indices, eff_fps = self._indices(info.n_frames, info.fps)
         frames_dir = ctx.artifact_dir / "frames"
         frames_dir.mkdir()
@@ -118,7 +120,9 @@ class IngestStage(Stage):
             scale=entries[0]["scale"],
         )
         if len(entries) < cfg.min_frames:
-            return StageResult.rejected(f"only {len(entries)} frames sampled; at least {cfg.min_frames} needed", **columns)
+            return StageResult.rejected(
+                f"only {len(entries)} frames sampled; at least {cfg.min_frames} needed", **columns
+            )
         return StageResult(columns=columns)
 
 
