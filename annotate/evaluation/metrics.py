@@ -50,7 +50,8 @@ def pair_errors(
     gt_cam_from_world, pred_cam_from_world: (N, 3, 4), row k of both is the same frame. present: (N,) bool,
     False where the prediction lacks frame k (its row is ignored). For the pair (i, j) the relative pose is
     cam_j_from_cam_i = T_j T_i^-1; rotation error = angle(R_gt^T R_pred); translation error = angle between
-    the relative translations, folded as min(e, 180 - e) (the sign ambiguity VGGT and PoseDiffusion allow).
+    the relative translations, folded as min(e, 180 - e) (the sign ambiguity VGGT and PoseDiffusion allow);
+    a pair with no GT baseline (pure rotation, below 1e-9 of the trajectory's scale) has translation error 0.
     Pairs touching a missing frame get 180 in both. Returns (P,), (P,) with P = N (N - 1) / 2, in the order
     of ``np.triu_indices(N, 1)``.
     """
@@ -65,10 +66,25 @@ def pair_errors(
     rel_gt = relative_pose(gt[i], gt[j])
     rel_pred = relative_pose(pred[i], pred[j])
     r_err = rotation_angle_deg(np.swapaxes(rel_gt[:, :, :3], 1, 2) @ rel_pred[:, :, :3])
-    t_err = angle_between_deg(rel_gt[:, :, 3], rel_pred[:, :, 3])
+    t_gt, t_pred = rel_gt[:, :, 3], rel_pred[:, :, 3]
+    t_err = angle_between_deg(t_gt, t_pred)
     t_err = np.minimum(t_err, np.abs(180.0 - t_err))
+    # A pair whose GT baseline is zero (a pure rotation) has no translation direction to compare: only
+    # its rotation error counts. "Zero" is relative to the GT trajectory's scale, to absorb round-off.
+    extent = _extent(gt[present] if present.any() else gt)
+    t_err = np.where(np.linalg.norm(t_gt, axis=-1) <= 1e-9 * max(extent, 1e-12), 0.0, t_err)
     ok = present[i] & present[j]
     return np.where(ok, r_err, FAILED_PAIR_DEG), np.where(ok, t_err, FAILED_PAIR_DEG)
+
+
+def _extent(cam_from_world: np.ndarray) -> float:
+    """Length scale of a trajectory: the largest spread of camera centres, or their distance from the
+    world origin when the camera does not move (then round-off in t is relative to that)."""
+    r, t = cam_from_world[:, :, :3], cam_from_world[:, :, 3]
+    centres = -np.einsum("nji,nj->ni", r, t)
+    if not len(centres):
+        return 0.0
+    return float(max(np.ptp(centres, axis=0).max(), np.linalg.norm(centres, axis=1).max()))
 
 
 def auc(pair_max_errors: np.ndarray, max_threshold: int) -> float:
