@@ -1,32 +1,11 @@
 """Declared manifest schemas of the built-in stages (common columns are added by ``stage_schema``).
 
-Each stage module imports its schema from here, so the manifest format can be read (and checked)
-without importing any stage code.
+Each stage module imports its schema from ``manifests.schemas.<stage>``, so the manifest format can be
+read (and checked) without importing any stage code. Importing this module registers them all.
 """
 
 from __future__ import annotations
 
-import pyarrow as pa
+from manifests.schemas.ingest import INGEST
 
-from manifests.schema import register_schema
-
-INGEST = register_schema(
-    "ingest",
-    [
-        pa.field("source_kind", pa.string()),  # "video" | "images"
-        pa.field("content_hash", pa.string()),  # sha256 of the source bytes (folder: of its image files)
-        pa.field("fps", pa.float64()),  # source frame rate; null for image folders
-        pa.field("duration", pa.float64()),  # seconds; null for image folders
-        pa.field("codec", pa.string()),
-        pa.field("rotation", pa.int32()),  # degrees applied to reach display orientation
-        pa.field("n_source_frames", pa.int64()),
-        pa.field("n_frames", pa.int64()),  # frames sampled and written
-        pa.field("sample_fps", pa.float64()),  # effective sampling rate; null for image folders
-        pa.field("source_width", pa.int32()),
-        pa.field("source_height", pa.int32()),
-        pa.field("width", pa.int32()),  # written frame size (first frame when sizes vary)
-        pa.field("height", pa.int32()),
-        pa.field("scale", pa.float64()),  # written / source size (first frame)
-        pa.field("uniform_size", pa.bool_()),
-    ],
-)
+__all__ = ["INGEST"]

@@ -213,6 +213,10 @@ class Stage(abc.ABC):
     name: ClassVar[str]
     version: ClassVar[int] = 1
     requires: ClassVar[tuple[str, ...]] = ()
+    #: Stages used when they take part in a run (selected, or already have rows for their current
+    #: config): then they run first, their rejection stops the clip, and their config hash is part of
+    #: this stage's. Otherwise the stage runs without them (e.g. matches without movable-object masks).
+    optional: ClassVar[tuple[str, ...]] = ()
     Config: ClassVar[type[StageConfig]] = StageConfig
     resources: ClassVar[Resources] = Resources()
     schema: ClassVar[pa.Schema]

@@ -8,7 +8,7 @@ call :func:`register` with its own :class:`~stages.base.Stage` subclass.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 from stages.base import ConfigError, Stage
 
@@ -77,6 +77,9 @@ def topological_order(stages: Mapping[str, type[Stage]]) -> list[str]:
         state[name] = 1
         for dep in stages[name].requires:
             visit(dep, (*path, name))
+        for dep in stages[name].optional:
+            if dep in stages:
+                visit(dep, (*path, name))
         state[name] = 2
         order.append(name)
 
@@ -85,15 +88,24 @@ def topological_order(stages: Mapping[str, type[Stage]]) -> list[str]:
     return order
 
 
-def ancestors(name: str, stages: Mapping[str, type[Stage]]) -> list[str]:
-    """Every stage ``name`` depends on, directly or not, in topological order."""
+def all_deps(stage: type[Stage], stages: Mapping[str, type[Stage]]) -> tuple[str, ...]:
+    """Required and (registered) optional dependencies of a stage."""
+    return (*stage.requires, *(d for d in stage.optional if d in stages))
+
+
+def ancestors(
+    name: str, stages: Mapping[str, type[Stage]], deps: Mapping[str, Sequence[str]] | None = None
+) -> list[str]:
+    """Every stage ``name`` depends on, directly or not, in topological order. ``deps`` gives the
+    dependencies in force per stage (default: required and optional)."""
+    deps = deps if deps is not None else {n: all_deps(c, stages) for n, c in stages.items()}
     seen: set[str] = set()
-    stack = list(stages[name].requires)
+    stack = list(deps[name])
     while stack:
         dep = stack.pop()
         if dep not in seen:
             seen.add(dep)
-            stack.extend(stages[dep].requires)
+            stack.extend(deps[dep])
     return [s for s in topological_order(stages) if s in seen]
 
 

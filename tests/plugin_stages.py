@@ -19,6 +19,7 @@ from stages.registry import register
 
 COLORSTATS = register_schema("colorstats", [pa.field("mean_value", pa.float64()), pa.field("n", pa.int64())])
 SUMMARY = register_schema("summary", [pa.field("brightness", pa.float64())])
+GATE = register_schema("gate", [pa.field("passed", pa.bool_())])
 
 
 class PlantedError(StageError):
@@ -34,10 +35,31 @@ class ColorConfig(StageConfig):
     crash_on: str = ""  #: kill the worker process (as a segfault in native code would)
 
 
+@dataclass(frozen=True)
+class GateConfig(StageConfig):
+    reject_on: str = ""
+
+
+@register
+class Gate(Stage):
+    """An optional gate (like the pre-filter): rejects clips whose path contains ``reject_on``."""
+
+    name = "gate"
+    requires = ("ingest",)
+    Config = GateConfig
+    schema = GATE
+
+    def process(self, clip, upstream, ctx):
+        if self.config.reject_on and self.config.reject_on in clip.source:
+            return StageResult.rejected("gate says no", passed=False)
+        return StageResult(columns={"passed": True})
+
+
 @register
 class ColorStats(Stage):
     name = "colorstats"
     requires = ("ingest",)
+    optional = ("gate",)
     Config = ColorConfig
     schema = COLORSTATS
 

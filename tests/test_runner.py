@@ -23,7 +23,7 @@ TESTS = Path(__file__).parent
 SMALL = {"ingest": {"max_side": 64}}
 
 
-def run_pipeline(workdir, list_file, stages="all", config=SMALL, workers=0, **driver_kw):
+def run_pipeline(workdir, list_file, stages="ingest,colorstats,summary", config=SMALL, workers=0, **driver_kw):
     pipeline = configured_pipeline(RunConfig(stages=config, plugins=("plugin_stages",)))
     executor = make_executor("local", workers)
     try:
@@ -78,6 +78,21 @@ def test_config_change_reruns_that_stage_and_downstream_only(tmp_path, clips):
     assert len({r["config_hash"] for r in read_latest(wd, "colorstats").to_pylist()}) == 2
     b1 = sorted(r["brightness"] for r in read_latest(wd, "summary").to_pylist())
     assert len(b1) == 12
+
+
+def test_optional_dependency_takes_part_only_when_run(tmp_path, clips):
+    wd = tmp_path / "w"
+    s = run_pipeline(wd, clips, stages="ingest,colorstats")  # the gate does not take part
+    assert {st: dict(c) for st, c in s.counts.items()} == {"ingest": {"ok": 4}, "colorstats": {"ok": 4}}
+    gated = {**SMALL, "gate": {"reject_on": "clip2"}}
+    s = run_pipeline(wd, clips, stages="all", config=gated)  # now it does: rejects clip2, colorstats reruns
+    assert dict(s.counts["gate"]) == {"ok": 3, "rejected": 1}
+    assert dict(s.counts["colorstats"]) == {"ok": 3} and dict(s.counts["summary"]) == {"ok": 3}
+    assert "ingest" not in s.counts
+    # The gate has rows now, so it stays in force for a run that selects colorstats alone.
+    assert run_pipeline(wd, clips, stages="colorstats", config=gated).tasks_run == 0
+    hashes = {r["config_hash"] for r in read_latest(wd, "colorstats").to_pylist()}
+    assert len(hashes) == 2  # with and without the gate
 
 
 def test_selected_stage_without_upstream_is_not_started(tmp_path, clips):

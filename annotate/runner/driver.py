@@ -12,7 +12,7 @@ import heapq
 import logging
 import time
 from collections import Counter, defaultdict, deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,21 +46,42 @@ def workdir_lock(workdir: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def config_hashes(pipeline: Mapping[str, Stage]) -> dict[str, str]:
-    """Config identity per stage: its name, version, config and the hashes of the stages it requires.
+def stage_hash(stage: Stage, upstream_hashes: Mapping[str, str]) -> str:
+    """Config identity: the stage's name, version, config and the hashes of the stages it uses."""
+    payload = {
+        "stage": stage.name,
+        "version": stage.version,
+        "config": stage.config.to_dict(),
+        "upstream": dict(upstream_hashes),
+    }
+    return stable_hash(payload)
 
-    ``pipeline`` must be in topological order and contain every ancestor of every stage.
+
+def resolve_dependencies(
+    pipeline: Mapping[str, Stage], selected: Sequence[str], has_rows: Callable[[str, str], bool] | None = None
+) -> tuple[dict[str, tuple[str, ...]], dict[str, str]]:
+    """Dependencies in force and config hashes for a run.
+
+    A stage's required dependencies are always in force; an optional one is when it takes part in the
+    run: it is selected, or ``has_rows(stage, hash)`` says the workdir holds rows for its current config.
+    ``pipeline`` must be in topological order. Returns (deps per stage, config hash per stage).
     """
+    selected_set = set(selected)
+    deps: dict[str, tuple[str, ...]] = {}
     hashes: dict[str, str] = {}
+    active: set[str] = set()
     for name, stage in pipeline.items():
-        payload = {
-            "stage": name,
-            "version": stage.version,
-            "config": stage.config.to_dict(),
-            "upstream": {dep: hashes[dep] for dep in stage.requires},
-        }
-        hashes[name] = stable_hash(payload)
-    return hashes
+        opt = tuple(d for d in stage.optional if d in pipeline and d in active)
+        deps[name] = (*stage.requires, *opt)
+        hashes[name] = stage_hash(stage, {d: hashes[d] for d in deps[name]})
+        if name in selected_set or (has_rows is not None and has_rows(name, hashes[name])):
+            active.add(name)
+    return deps, hashes
+
+
+def config_hashes(pipeline: Mapping[str, Stage]) -> dict[str, str]:
+    """Config hashes when only required dependencies are in force."""
+    return resolve_dependencies(pipeline, ())[1]
 
 
 @dataclass
@@ -125,14 +146,16 @@ class Driver:
         self.selected = list(selected)
         self.workdir = Path(workdir).resolve()
         self.executor = executor
-        self.hashes = config_hashes(self.pipeline)
-        self.ancestors = {
-            name: ancestors(name, {n: type(s) for n, s in self.pipeline.items()}) for name in self.pipeline
-        }
+        classes = {n: type(s) for n, s in self.pipeline.items()}
+        self.deps, self.hashes = resolve_dependencies(self.pipeline, self.selected, self._has_rows)
+        self.ancestors = {name: ancestors(name, classes, self.deps) for name in self.pipeline}
         self.writer = _ManifestWriter(self.workdir, flush_seconds, flush_rows)
         self.progress_enabled = progress
         for name, stage in self.pipeline.items():
             register_schema(name, [f for f in stage.schema if f.name not in COMMON_NAMES])
+
+    def _has_rows(self, stage: str, config_hash: str) -> bool:
+        return read_latest(self.workdir, stage, config_hash).num_rows > 0
 
     # -- planning -----------------------------------------------------------------------------------
     def _load_rows(self, clip_ids: set[str]) -> dict[str, dict[str, dict[str, Any]]]:

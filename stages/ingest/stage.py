@@ -20,7 +20,7 @@ from typing import Any
 
 import cv2
 
-from manifests.stage_schemas import INGEST
+from manifests.schemas.ingest import INGEST
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.ingest.media import MediaInfo, content_hash, folder_sizes, probe, read_frames, sample_indices
 from stages.registry import register

@@ -1,0 +1,1 @@
+"""Declared manifest schemas of the built-in stages, one module per stage."""
