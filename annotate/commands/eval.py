@@ -33,7 +33,7 @@ def _run(args: argparse.Namespace) -> int:
     from stages.common.layout import LayoutError, read_scene
 
     if args.workdir is not None:
-        raise CLIError("--workdir evaluation needs the sfm/export stages")
+        return _run_workdir(args)
     try:
         preds = discover_scenes(args.pred)
         gts = discover_scenes(args.gt)
@@ -52,4 +52,40 @@ def _run(args: argparse.Namespace) -> int:
     except (MatchError, LayoutError) as exc:
         raise CLIError(str(exc)) from exc
     print(json_lines(results) if args.json else table(results), end="")
+    return 0
+
+
+def _run_workdir(args: argparse.Namespace) -> int:
+    """Every clip of a workdir: yield, where each stopped and why, and metrics where GT exists."""
+    import dataclasses
+
+    from annotate.cli import CLIError
+    from annotate.evaluation import MatchError, json_lines, table
+    from annotate.evaluation.workdir import evaluate_workdir, yield_summary
+    from stages.common.layout import LayoutError
+
+    if not (args.workdir / "manifests").is_dir():
+        raise CLIError(f"{args.workdir} is not an annotate workdir (no manifests/)")
+    try:
+        results = evaluate_workdir(args.workdir, args.gt, args.clip)
+    except (MatchError, LayoutError) as exc:
+        raise CLIError(str(exc)) from exc
+    if not results:
+        raise CLIError(f"no clip in {args.workdir}" + (f" matches {args.clip!r}" if args.clip else ""))
+    if args.json:
+        print(json_lines([m for _, m in results]), end="")
+        return 0
+    with_gt = [(o, m) for o, m in results if m.registered_fraction is not None or m.delta125 is not None]
+    labelled = [dataclasses.replace(m, clip_id=f"{o.clip_id[:8]} {Path(o.source).stem}"[:40]) for o, m in with_gt]
+    if labelled:
+        print(table(labelled), end="")
+    y = yield_summary([o for o, _ in results])
+    stopped = ", ".join(f"{s}: {n}" for s, n in y["stopped_at"].items()) or "none"
+    print(f"yield: {y['accepted']} of {y['clips']} clips accepted; stopped at {stopped}")
+    for o, _ in results:
+        if not o.accepted:
+            print(f"  {o.clip_id[:8]} {Path(o.source).name}: {o.stage}: {o.reason}")
+    missing = len(results) - len(with_gt)
+    if missing:
+        print(f"({missing} clip(s) without a matching GT scene or without predictions)")
     return 0

@@ -32,8 +32,10 @@ def _stem(name: str) -> str:
     return Path(str(name)).stem
 
 
-def _lookup(gt_keys: Sequence[SourceKey], key: SourceKey) -> int | None:
-    """Index of the GT frame that ``key`` names under rule 1, or None."""
+def _lookup(gt_keys: Sequence[SourceKey], key: SourceKey, gt_names: Sequence[str] = ()) -> int | None:
+    """Index of the GT frame that ``key`` names under rule 1, or None. A file-name key that matches no
+    GT file-name source is looked up among ``gt_names`` (the GT image names) by stem: a frame folder
+    rendered from a video names its files after the GT images."""
     if isinstance(key, bool):  # bool is an int subclass; never a frame index
         return None
     if isinstance(key, int):
@@ -44,14 +46,17 @@ def _lookup(gt_keys: Sequence[SourceKey], key: SourceKey) -> int | None:
             return key
         return None
     stem = _stem(key)
-    return next((i for i, g in enumerate(gt_keys) if isinstance(g, str) and _stem(g) == stem), None)
+    hit = next((i for i, g in enumerate(gt_keys) if isinstance(g, str) and _stem(g) == stem), None)
+    if hit is None and not any(isinstance(g, str) for g in gt_keys):
+        hit = next((i for i, n in enumerate(gt_names) if _stem(n) == stem), None)
+    return hit
 
 
-def _assign(keys: Sequence[SourceKey], gt_keys: Sequence[SourceKey]) -> np.ndarray:
+def _assign(keys: Sequence[SourceKey], gt_keys: Sequence[SourceKey], gt_names: Sequence[str] = ()) -> np.ndarray:
     """(N_gt,) index of the predicted frame for each GT frame, -1 where none; the first claim wins."""
     out = np.full(len(gt_keys), -1, dtype=np.int64)
     for k, key in enumerate(keys):
-        g = _lookup(gt_keys, key)
+        g = _lookup(gt_keys, key, gt_names)
         if g is None:
             continue
         if out[g] >= 0:
@@ -66,7 +71,7 @@ def _assign(keys: Sequence[SourceKey], gt_keys: Sequence[SourceKey]) -> np.ndarr
 def match_frames(pred: Scene, gt: Scene) -> np.ndarray:
     """(len(gt),) int: for each GT frame the index of the matching predicted frame, -1 if none."""
     if pred.sources is not None and gt.sources is not None:
-        out = _assign(pred.sources, gt.sources)
+        out = _assign(pred.sources, gt.sources, gt.image_names)
         n_unmatched = len(pred) - int((out >= 0).sum())
         if n_unmatched:
             logger.warning("%d of %d predicted frames match no GT source", n_unmatched, len(pred))
@@ -86,7 +91,7 @@ def universe_indices(gt: Scene, universe: Sequence[SourceKey] | None) -> np.ndar
     if universe is None:
         return np.arange(len(gt))
     gt_keys: Sequence[SourceKey] = gt.sources if gt.sources is not None else gt.image_names
-    idx = {g for key in universe if (g := _lookup(gt_keys, key)) is not None}
+    idx = {g for key in universe if (g := _lookup(gt_keys, key, gt.image_names)) is not None}
     if len(idx) < len(universe):
         logger.warning("%d of %d universe frames are not in the GT", len(universe) - len(idx), len(universe))
     return np.array(sorted(idx), dtype=np.int64)
