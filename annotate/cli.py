@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from annotate.logging_setup import setup_logging
 
 #: Sub-command modules, in the order ``annotate --help`` lists them.
-COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval")
+COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval", "classifier")
 
 
 class CLIError(Exception):

@@ -6,6 +6,14 @@ read (and checked) without importing any stage code. Importing this module regis
 
 from __future__ import annotations
 
+from manifests.schemas.consistency import CONSISTENCY
+from manifests.schemas.export import EXPORT
 from manifests.schemas.ingest import INGEST
+from manifests.schemas.masks import MASKS
+from manifests.schemas.matches import MATCHES
+from manifests.schemas.mvs import MVS
+from manifests.schemas.prefilter import PREFILTER
+from manifests.schemas.quality import QUALITY
+from manifests.schemas.sfm import SFM
 
-__all__ = ["INGEST"]
+__all__ = ["CONSISTENCY", "EXPORT", "INGEST", "MASKS", "MATCHES", "MVS", "PREFILTER", "QUALITY", "SFM"]

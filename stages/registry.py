@@ -13,7 +13,17 @@ from collections.abc import Iterable, Mapping, Sequence
 from stages.base import ConfigError, Stage
 
 #: Built-in stage modules, upstream first.
-BUILTIN_MODULES = ("stages.ingest.stage",)
+BUILTIN_MODULES = (
+    "stages.ingest.stage",
+    "stages.prefilter.stage",
+    "stages.masks.stage",
+    "stages.matches.stage",
+    "stages.sfm.stage",
+    "stages.mvs.stage",
+    "stages.consistency.stage",
+    "stages.quality.stage",
+    "stages.export.stage",
+)
 
 _REGISTRY: dict[str, type[Stage]] = {}
 

@@ -48,6 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="MODULE",
         help="import MODULE, which registers extra stages (repeatable)",
     )
+    p.add_argument(
+        "--export-dir", metavar="DIR", help="export stage: where scenes and shards go (default <workdir>/export)"
+    )
     p.add_argument("--executor", choices=("local", "ray"), default="local")
     p.add_argument(
         "--workers",
@@ -76,7 +79,10 @@ def run(args: argparse.Namespace) -> int:
     from annotate.cli import CLIError
 
     try:
-        config = load_run_config(args.config, args.overrides, args.plugins)
+        overrides = list(args.overrides)
+        if getattr(args, "export_dir", None):  # a quoted TOML string: the path is never re-parsed as a number
+            overrides.append(f"export.export_dir={json.dumps(str(Path(args.export_dir).resolve()))}")
+        config = load_run_config(args.config, overrides, args.plugins)
         pipeline = configured_pipeline(config)
         selected = select(args.stage, pipeline)
         clips = parse_list(args.input)

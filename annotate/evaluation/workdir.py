@@ -1,8 +1,8 @@
 """Evaluate a pipeline workdir: every clip's outcome (accepted, or where it stopped and why) and, for
 clips with ground truth, its labels against it.
 
-A clip's prediction is the ``scene/`` artifact of the deepest geometry stage it passed (consistency,
-then mvs, then sfm). The evaluation universe is the frames ingest sampled, so a frame the pipeline
+A clip's prediction is its exported scene when export ran, else the ``scene/`` artifact of the deepest
+geometry stage it reached (consistency, then mvs, then sfm). The evaluation universe is the frames ingest sampled, so a frame the pipeline
 ingested but did not register counts as a failure; frames ingest did not sample do not count.
 """
 
@@ -67,7 +67,10 @@ def clip_outcomes(workdir: str | Path) -> list[ClipOutcome]:
                 reason = row["reason"] if row["status"] == "rejected" else f"{row['error_type']}: {row['error']}"
                 break
         prediction = None
-        for s in PREDICTION_STAGES:
+        export = rows.get("export", {}).get(clip_id)
+        if export and export["status"] == "ok" and export["export_path"] and Path(export["export_path"]).is_dir():
+            prediction = Path(export["export_path"])
+        for s in PREDICTION_STAGES if prediction is None else ():
             row = rows.get(s, {}).get(clip_id)
             if row and row["artifact_dir"] and (workdir / row["artifact_dir"] / "scene").is_dir():
                 prediction = workdir / row["artifact_dir"] / "scene"

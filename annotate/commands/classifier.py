@@ -1,0 +1,233 @@
+"""``annotate classifier``: train, evaluate and label data for the quality classifier.
+
+    annotate classifier train LABELS.csv --workdir W --out MODEL_DIR [--folds K] [--target-precision P]
+    annotate classifier eval MODEL_DIR --workdir W LABELS.csv
+    annotate classifier labels --from-gt GT_ROOT --workdir W --out labels.csv [--auc3-min 80 --delta-min 99]
+    annotate classifier review W --out review.html
+
+Features come from the workdir's ``quality`` manifest (run the quality stage, e.g. without a model, first).
+LABELS.csv has a header with ``clip_id`` and ``label`` (1/0, good/bad, true/false) and optionally
+``split`` (train/test): train uses the rows not marked test, eval the test rows (all rows when no split).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+_TRUE, _FALSE = {"1", "good", "true", "yes", "accept"}, {"0", "bad", "false", "no", "reject"}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("classifier", help="train / evaluate the quality classifier, make labels, review clips")
+    cs = p.add_subparsers(dest="classifier_command", metavar="ACTION", required=True)
+    t = cs.add_parser("train", help="cross-validate and train the ensemble on labelled clips of a workdir")
+    t.add_argument("labels")
+    t.add_argument("--workdir", "-w", required=True)
+    t.add_argument("--out", required=True, help="model directory to write")
+    t.add_argument("--folds", type=int, default=5)
+    t.add_argument("--target-precision", type=float, default=None, help="pick the threshold reaching it")
+    t.add_argument("--rule", choices=("mean", "vote"), default="mean")
+    t.add_argument("--votes", type=int, default=2)
+    t.add_argument("--trees", type=int, default=200)
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=train)
+    e = cs.add_parser("eval", help="precision / recall / ROC-AUC of a model on labelled clips")
+    e.add_argument("model_dir")
+    e.add_argument("labels")
+    e.add_argument("--workdir", "-w", required=True)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=evaluate)
+    lab = cs.add_parser("labels", help="labels from ground truth: good when camera AUC@3 and depth δ pass")
+    lab.add_argument("--from-gt", required=True, dest="gt_root")
+    lab.add_argument("--workdir", "-w", required=True)
+    lab.add_argument("--out", required=True)
+    lab.add_argument("--auc3-min", type=float, default=80.0, help="camera AUC@3 (percent) a good clip reaches")
+    lab.add_argument("--delta-min", type=float, default=99.0, help="depth δ<1.25 (percent) a good clip reaches")
+    lab.set_defaults(func=labels)
+    r = cs.add_parser("review", help="a static HTML page to look at and label clips")
+    r.add_argument("workdir")
+    r.add_argument("--out", required=True)
+    r.add_argument("--max-clips", type=int, default=200)
+    r.set_defaults(func=review)
+
+
+def read_labels(path: str | Path) -> list[tuple[str, int, str | None]]:
+    """(clip_id, label, split) rows of a labels CSV."""
+    from annotate.cli import CLIError
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
+    if not rows or "clip_id" not in rows[0] or "label" not in rows[0]:
+        raise CLIError(f"{path}: needs a header with clip_id and label columns")
+    out = []
+    for i, row in enumerate(rows, start=2):
+        value = (row["label"] or "").strip().lower()
+        if value not in _TRUE | _FALSE:
+            raise CLIError(f"{path}:{i}: label {row['label']!r} is not one of 1/0, good/bad, true/false")
+        split = (row.get("split") or "").strip().lower() or None
+        out.append((row["clip_id"].strip(), int(value in _TRUE), split))
+    return out
+
+
+def quality_rows(workdir: str | Path) -> dict[str, dict[str, Any]]:
+    """{clip_id: current quality manifest row}."""
+    from annotate.cli import CLIError
+    from manifests.inspect import current_rows, stages_in
+
+    workdir = Path(workdir)
+    if "quality" not in stages_in(workdir):
+        raise CLIError(f"{workdir} has no quality rows; run the quality stage first (it needs no model)")
+    return {r["clip_id"]: r for r in current_rows(workdir, "quality").to_pylist()}
+
+
+def _match(clip_id: str, rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    if clip_id in rows:
+        return rows[clip_id]
+    hits = [k for k in rows if k.startswith(clip_id)]
+    return rows[hits[0]] if len(hits) == 1 else None
+
+
+def _tables(labels: list[tuple[str, int, str | None]], rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """{kind: (x, y, clip_ids)} of the labelled clips that have feature rows."""
+    from classifiers.features import FEATURE_SCHEMA
+
+    per: dict[str, tuple[list[np.ndarray], list[int], list[str]]] = {}
+    missing = 0
+    for clip_id, label, _ in labels:
+        row = _match(clip_id, rows)
+        if row is None or row.get("status") == "failed":
+            missing += 1
+            continue
+        xs, ys, ids = per.setdefault(row.get("scene_kind") or "static", ([], [], []))
+        xs.append(FEATURE_SCHEMA.vector(row))
+        ys.append(label)
+        ids.append(row["clip_id"])
+    if missing:
+        log.warning("%d labelled clip(s) have no quality row in the workdir; skipped", missing)
+    return {k: (np.stack(x), np.array(y), ids) for k, (x, y, ids) in per.items()}
+
+
+def train(args: argparse.Namespace) -> int:
+    from annotate.cli import CLIError
+    from classifiers.ensemble import EnsembleConfig
+    from classifiers.io import save_model
+    from classifiers.training import train_model
+
+    labels = [lab for lab in read_labels(args.labels) if lab[2] != "test"]
+    tables = {}
+    for kind, (x, y, _) in _tables(labels, quality_rows(args.workdir)).items():
+        counts = np.bincount(y, minlength=2)
+        if counts.min() < 2:
+            log.warning("%s: %d good / %d bad clips; need >= 2 of each, no %s model", kind, counts[1], counts[0], kind)
+            continue
+        tables[kind] = (x, y)
+    if not tables:
+        raise CLIError("no scene kind has at least two good and two bad labelled clips")
+    cfg = EnsembleConfig(rule=args.rule, votes=args.votes, n_estimators=args.trees)
+    model, reports = train_model(tables, cfg, folds=args.folds, target_precision=args.target_precision)
+    model.metadata["labels"] = str(Path(args.labels).resolve())
+    model.metadata["workdir"] = str(Path(args.workdir).resolve())
+    save_model(model, args.out)
+    summary = {k: {**r.to_dict(), "threshold_used": model.ensembles[k].config.threshold} for k, r in reports.items()}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for kind, r in reports.items():
+        print(f"{kind}: {r.n} clips ({r.positives} good), {r.folds}-fold CV")
+        for name, m in r.metrics.items():
+            print(f"  {name:<14} precision {m['precision']:.3f}  recall {m['recall']:.3f}  ROC-AUC {_f(m['roc_auc'])}")
+        print(f"  threshold {model.ensembles[kind].config.threshold:.3f}")
+    print(f"model written to {args.out}")
+    return 0
+
+
+def _f(v: float | None) -> str:
+    return "n/a" if v is None or math.isnan(v) else f"{v:.3f}"
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    from annotate.cli import CLIError
+    from classifiers.features import SchemaMismatchError
+    from classifiers.io import ModelFormatError, load_model
+    from classifiers.training import binary_metrics
+
+    try:
+        model = load_model(args.model_dir)
+    except (SchemaMismatchError, ModelFormatError) as exc:
+        raise CLIError(str(exc)) from exc
+    labels = read_labels(args.labels)
+    if any(s == "test" for _, _, s in labels):
+        labels = [lab for lab in labels if lab[2] == "test"]
+    out: dict[str, Any] = {}
+    for kind, (x, y, _) in _tables(labels, quality_rows(args.workdir)).items():
+        if kind not in model.ensembles:
+            log.warning("model has no %s ensemble; %d clips not evaluated", kind, len(y))
+            continue
+        ens = model.ensembles[kind]
+        scores = ens.score(x)
+        out[kind] = {"n": len(y), "positives": int(y.sum()), **binary_metrics(y, scores, ens.accept_scores(scores))}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    for kind, m in out.items():
+        print(
+            f"{kind}: {m['n']} clips ({m['positives']} good)  precision {m['precision']:.3f}  "
+            f"recall {m['recall']:.3f}  ROC-AUC {_f(m['roc_auc'])}"
+        )
+    return 0
+
+
+def labels(args: argparse.Namespace) -> int:
+    from annotate.evaluation.workdir import evaluate_workdir
+
+    n_good = n = 0
+    with open(args.out, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["clip_id", "label", "auc3", "delta125"])
+        for outcome, m in evaluate_workdir(args.workdir, args.gt_root):
+            if m.auc3 is None:
+                continue  # no GT for this clip, or too few frames to score cameras
+            good = m.auc3 >= args.auc3_min and (m.delta125 is None or m.delta125 >= args.delta_min)
+            w.writerow([outcome.clip_id, int(good), f"{m.auc3:.3f}", "" if m.delta125 is None else f"{m.delta125:.3f}"])
+            n, n_good = n + 1, n_good + int(good)
+    print(f"{n} clips labelled ({n_good} good) -> {args.out}")
+    return 0
+
+
+def review(args: argparse.Namespace) -> int:
+    from classifiers.features import FEATURE_SCHEMA
+    from classifiers.review import ReviewClip, render_review
+    from stages.common.layout import is_scene_dir, read_scene
+
+    workdir = Path(args.workdir)
+    clips = []
+    for clip_id, row in sorted(quality_rows(workdir).items(), key=lambda kv: kv[1]["source"])[: args.max_clips]:
+        if not row.get("scene_dir"):
+            continue
+        scene_dir = workdir / row["scene_dir"]
+        scene = read_scene(scene_dir)
+        if scene.images is None:  # e.g. a consistency scene without images: take them from a sibling stage
+            for other in sorted((workdir / "clips" / clip_id).glob("*/scene")):
+                if is_scene_dir(other) and (other / "images").is_dir():
+                    scene.images = read_scene(other, load_depths=False).images
+                    break
+        feats = {n: row.get(n) for n in FEATURE_SCHEMA.names}
+        clips.append(
+            ReviewClip(
+                clip_id, row["source"], scene.cam_from_worlds, scene.images or (), scene.depths, scene.masks,
+                feats, row["status"], row.get("score"), row.get("reason"),
+            )
+        )  # fmt: skip
+    out = render_review(clips, args.out)
+    print(f"{len(clips)} clips -> {out}")
+    return 0

@@ -1,0 +1,280 @@
+"""matches + sfm against pycolmap's own default pipeline and the COLMAP command line, on the same frames.
+
+For each clip, ingest runs once (defaults); then, on its frames:
+  ours      the matches and sfm stages (default configs; seconds from their manifest rows)
+  pycolmap  extract_features (CPU SIFT, one camera) + match_sequential (videos) / match_exhaustive (folders),
+            then incremental_mapping and global_mapping (seconds include extraction and matching)
+  colmap    Debian's `colmap` CLI: feature_extractor, sequential/exhaustive_matcher, mapper (skipped with a
+            note when `colmap` is not on PATH)
+Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures).
+``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
+
+Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json]
+Clip names: synthetic presets (rendered into a temp dir) or shared-data cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+REAL = {
+    "strecha_fountain_p11": ("images", {}),
+    "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}),
+    "kitti_odometry_seq_a": ("image_l", {}),
+    "instant_ngp_fox": ("images", {}),
+}
+SYNTH = ("static-orbit", "static-forward", "static-wide", "dynamic-people")
+
+
+def shared_data() -> Path:
+    return Path(os.environ.get("ANNOTATE_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def run_stages(workdir: Path, source: Path, stages: str, configs: dict) -> dict:
+    from annotate.inputs import parse_list
+    from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+    from annotate.runner.driver import Driver
+    from manifests.parquet_io import read_latest
+
+    lst = workdir.parent / f"{workdir.name}.txt"
+    lst.write_text(f"{source}\n")
+    pipeline = configured_pipeline(RunConfig(stages=configs))
+    Driver(pipeline, select(stages, pipeline), workdir, make_executor("local", 0), progress=False).run(parse_list(lst))
+    return {s: read_latest(workdir, s).to_pylist()[-1] for s in stages.split(",")}
+
+
+def score_rec(rec, frames: list[dict], gt) -> tuple[float, float, float]:
+    """AUC@3, AUC@30, registered fraction of a pycolmap reconstruction (None = nothing)."""
+    from annotate.evaluation import evaluate_scene
+    from stages.common.layout import Scene
+
+    by_name = {f["name"]: f["source"] for f in frames}
+    names, poses = [], []
+    if rec is not None:
+        for iid in rec.reg_image_ids():
+            im = rec.images[iid]
+            names.append(im.name)
+            poses.append(np.asarray(im.cam_from_world().matrix()))
+    pred = (
+        Scene(
+            names,
+            np.array(poses).reshape(-1, 3, 4),
+            np.tile(np.eye(3), (len(names), 1, 1)),
+            sources=[by_name[n] for n in names],
+        )
+        if names
+        else None
+    )
+    m = evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
+    return m.auc3 or 0.0, m.auc30 or 0.0, m.registered_fraction or 0.0
+
+
+def largest(models) -> object | None:
+    recs = sorted(models.values(), key=lambda r: -r.num_reg_images()) if models else []
+    return recs[0] if recs else None
+
+
+def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path) -> dict[str, tuple[float, object]]:
+    import pycolmap
+
+    db = tmp / "pyc.db"
+    t = time.perf_counter()
+    pycolmap.extract_features(
+        db, frames_dir, camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=pycolmap.FeatureExtractionOptions()
+    )
+    if ordered:
+        pycolmap.match_sequential(db)
+    else:
+        pycolmap.match_exhaustive(db)
+    t_feat = time.perf_counter() - t
+    out = {}
+    for kind, fn in (("incremental", pycolmap.incremental_mapping), ("global", pycolmap.global_mapping)):
+        d = tmp / f"pyc-{kind}"
+        d.mkdir()
+        t = time.perf_counter()
+        rec = largest(fn(db, frames_dir, d))
+        out[kind] = (t_feat + time.perf_counter() - t, rec)
+    return out
+
+
+def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path) -> tuple[float, object] | None:
+    import pycolmap
+
+    exe = shutil.which("colmap")
+    if exe is None:
+        return None
+    db, sparse = tmp / "cli.db", tmp / "cli-sparse"
+    sparse.mkdir()
+    cmds = [
+        [
+            exe,
+            "feature_extractor",
+            "--database_path",
+            str(db),
+            "--image_path",
+            str(frames_dir),
+            "--ImageReader.single_camera",
+            "1",
+            "--SiftExtraction.use_gpu",
+            "0",
+        ],
+        [
+            exe,
+            "sequential_matcher" if ordered else "exhaustive_matcher",
+            "--database_path",
+            str(db),
+            "--SiftMatching.use_gpu",
+            "0",
+        ],
+        [exe, "mapper", "--database_path", str(db), "--image_path", str(frames_dir), "--output_path", str(sparse)],
+    ]
+    t = time.perf_counter()
+    for c in cmds:
+        subprocess.run(c, check=True, capture_output=True, env={**os.environ, "QT_QPA_PLATFORM": "offscreen"})
+    secs = time.perf_counter() - t
+    models = [pycolmap.Reconstruction(str(d)) for d in sorted(sparse.iterdir()) if (d / "images.bin").exists()]
+    models.sort(key=lambda r: -r.num_reg_images())
+    return secs, (models[0] if models else None)
+
+
+def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines: bool) -> dict:
+    from stages.common.layout import read_scene
+
+    w = tmp / f"w-{name}"
+    ing = run_stages(w, source, "ingest", configs)
+    rows = run_stages(w, source, "ingest,matches,sfm", configs)
+    frames_dir = w / ing["artifact_dir"] / "frames"
+    frames = json.loads((w / ing["artifact_dir"] / "frames.json").read_text())
+    sfm = rows["sfm"]
+    res = {"clip": name, "frames": len(frames)}
+    secs = rows["matches"]["seconds"] + sfm["seconds"]
+    if sfm["artifact_dir"] and (w / sfm["artifact_dir"] / "scene").exists():
+        from annotate.evaluation import evaluate_scene
+
+        m = evaluate_scene(
+            read_scene(w / sfm["artifact_dir"] / "scene", load_images=False), gt, universe=[f["source"] for f in frames]
+        )
+        a3, a30, reg = m.auc3, m.auc30, m.registered_fraction
+    else:
+        a3 = a30 = reg = 0.0
+    res["ours"] = {
+        "seconds": secs,
+        "auc3": a3,
+        "auc30": a30,
+        "registered": reg,
+        "status": sfm["status"],
+        "mapper": sfm["mapper"],
+        "reason": sfm["reason"],
+    }
+    if baselines:
+        ordered = rows["matches"]["ordered"]
+        base = tmp / f"b-{name}"
+        base.mkdir()
+        for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base).items():
+            a3, a30, reg = score_rec(rec, frames, gt)
+            res[f"pycolmap_{kind}"] = {"seconds": s, "auc3": a3, "auc30": a30, "registered": reg}
+        cli = colmap_cli(frames_dir, ordered, base)
+        if cli is None:
+            res["colmap_cli"] = "skipped: `colmap` not on PATH (apt-get install -y colmap)"
+        else:
+            a3, a30, reg = score_rec(cli[1], frames, gt)
+            res["colmap_cli"] = {"seconds": cli[0], "auc3": a3, "auc30": a30, "registered": reg}
+    return res
+
+
+def scaling(tmp: Path) -> list[dict]:
+    """matches stage alone on one synthetic clip (static-orbit rendered at 200 frames) at 50/100/200 frames."""
+    from annotate.synth.writer import synth_clip
+
+    root = tmp / "scaling"
+    synth_clip(root, "static-orbit", seed=0, n_frames=200)
+    out = []
+    for n in (50, 100, 200):
+        cfg = {"ingest": {"target_fps": None, "max_frames": n}}
+        rows = run_stages(tmp / f"scale-{n}", root / "videos" / "static-orbit.mp4", "ingest,matches", cfg)
+        m = rows["matches"]
+        out.append(
+            {
+                "frames": m["n_frames"],
+                "pairs": m["pairs"],
+                "seconds": m["seconds"],
+                "seconds_per_frame": m["seconds"] / m["n_frames"],
+            }
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", default=",".join((*SYNTH, *REAL)))
+    ap.add_argument("--scaling", action="store_true")
+    ap.add_argument("--skip-baselines", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    from annotate.gt import ReaderOptions, read_gt
+    from annotate.synth.writer import synth_clip
+    from stages.common.layout import read_scene
+
+    results: dict[str, object] = {"clips": []}
+    with tempfile.TemporaryDirectory(prefix="bench-sfm-") as t:
+        tmp = Path(t)
+        for name in [c for c in args.clips.split(",") if c]:
+            if name in REAL:
+                folder, cfg = REAL[name]
+                src, gt = (
+                    shared_data() / name / folder,
+                    read_gt(shared_data() / name, options=ReaderOptions(load_images=False)),
+                )
+            else:
+                paths = synth_clip(tmp / "synth", name, seed=0)
+                src, cfg = paths.video, {}
+                gt = read_scene(paths.gt, load_images=False, load_depths=False)
+            r = bench_clip(name, src, gt, cfg, tmp, not args.skip_baselines)
+            results["clips"].append(r)
+            if not args.json:
+                print(format_row(r), flush=True)
+        if args.scaling:
+            results["scaling"] = scaling(tmp)
+            if not args.json:
+                for s in results["scaling"]:
+                    print(
+                        f"scaling: {s['frames']:4d} frames {s['pairs']:5d} pairs {s['seconds']:7.1f} s "
+                        f"({s['seconds_per_frame']:.2f} s/frame)"
+                    )
+    if args.json:
+        print(json.dumps(results, indent=1, default=str))
+    return 0
+
+
+def format_row(r: dict) -> str:
+    parts = [f"{r['clip']:34s} {r['frames']:3d} fr"]
+    ours = r["ours"]
+    for key in ("ours", "pycolmap_incremental", "pycolmap_global", "colmap_cli"):
+        v = r.get(key)
+        if isinstance(v, dict):
+            ratio = "" if key == "ours" else f" x{v['seconds'] / max(ours['seconds'], 1e-9):.2f}"
+            parts.append(
+                f"{key}: {v['seconds']:6.1f}s{ratio} auc3 {v['auc3']:5.1f} auc30 {v['auc30']:5.1f}"
+                f" reg {v['registered']:.2f}"
+            )
+        elif v is not None:
+            parts.append(f"{key}: {v}")
+    parts.append(f"[ours {ours['status']} {ours['mapper']} {ours['reason'] or ''}]")
+    return " | ".join(parts)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

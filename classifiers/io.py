@@ -1,0 +1,115 @@
+"""Save and load a :class:`~classifiers.ensemble.QualityModel` without pickle.
+
+Layout of a model directory::
+
+    model.json              {"format": 1, "feature_schema": {...}, "kinds": {kind: ensemble config},
+                             "metadata": {...training metadata...}}
+    <kind>/xgboost.ubj      XGBoost's own binary JSON (exact round trip)
+    <kind>/random_forest.skops   scikit-learn forest via skops (no pickle)
+    <kind>/catboost.cbm     CatBoost's own format
+
+Loading checks the stored feature schema against :data:`~classifiers.features.FEATURE_SCHEMA` and raises
+:class:`~classifiers.features.SchemaMismatchError` on any difference.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+import skops.io as sio
+from catboost import CatBoostClassifier
+from xgboost import XGBClassifier
+
+from classifiers.ensemble import EnsembleConfig, QualityEnsemble, QualityModel
+from classifiers.features import FEATURE_SCHEMA, FeatureSchema, SchemaMismatchError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MODEL_FILE", "ModelFormatError", "load_model", "save_model"]
+
+MODEL_FILE = "model.json"
+FORMAT = 1
+_FILES = {"xgboost": "xgboost.ubj", "random_forest": "random_forest.skops", "catboost": "catboost.cbm"}
+#: Type prefixes a random-forest skops file may contain; anything else is refused.
+_TRUSTED_PREFIXES = ("sklearn.", "numpy.", "builtins.")
+
+
+class ModelFormatError(ValueError):
+    """A model directory is missing files, has an unknown format or holds unexpected types."""
+
+
+def save_model(model: QualityModel, out_dir: str | Path) -> Path:
+    """Write ``model`` to ``out_dir`` atomically (a temp directory renamed into place; an existing
+    directory is replaced)."""
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        for kind, ens in model.ensembles.items():
+            (tmp / kind).mkdir()
+            ens.models["xgboost"].save_model(str(tmp / kind / _FILES["xgboost"]))
+            sio.dump(ens.models["random_forest"], tmp / kind / _FILES["random_forest"])
+            ens.models["catboost"].save_model(str(tmp / kind / _FILES["catboost"]))
+        meta = {
+            "format": FORMAT,
+            "feature_schema": model.schema.to_dict(),
+            "kinds": model.config_dict(),
+            "metadata": model.metadata,
+        }
+        (tmp / MODEL_FILE).write_text(json.dumps(meta, indent=1, sort_keys=True, default=float))
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log.info("saved quality model (%s) to %s", ", ".join(model.ensembles), out)
+    return out
+
+
+def _load_forest(path: Path) -> object:
+    untrusted = sio.get_untrusted_types(file=path)
+    bad = [t for t in untrusted if not t.startswith(_TRUSTED_PREFIXES)]
+    if bad:
+        raise ModelFormatError(f"{path} holds unexpected types {bad}; refusing to load it")
+    return sio.load(path, trusted=untrusted)
+
+
+def load_model(model_dir: str | Path, expected: FeatureSchema = FEATURE_SCHEMA) -> QualityModel:
+    """Read a model directory written by :func:`save_model`; raise :class:`SchemaMismatchError` when its
+    feature schema differs from ``expected``, :class:`ModelFormatError` when files are missing."""
+    root = Path(model_dir)
+    try:
+        meta = json.loads((root / MODEL_FILE).read_text())
+    except FileNotFoundError:
+        raise ModelFormatError(f"{root} is not a quality model directory: {MODEL_FILE} is missing") from None
+    if meta.get("format") != FORMAT:
+        raise ModelFormatError(f"{root}: model format {meta.get('format')!r}, expected {FORMAT}")
+    try:
+        schema = FeatureSchema.from_dict(meta["feature_schema"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SchemaMismatchError(f"{root}: unreadable feature schema ({exc})") from exc
+    expected.check(schema, what=f"model {root}")
+    ensembles = {}
+    for kind, cfg in meta["kinds"].items():
+        d = root / kind
+        missing = [f for f in _FILES.values() if not (d / f).is_file()]
+        if missing:
+            raise ModelFormatError(f"{d}: missing {missing}")
+        xgb = XGBClassifier()
+        xgb.load_model(str(d / _FILES["xgboost"]))
+        cat = CatBoostClassifier()
+        cat.load_model(str(d / _FILES["catboost"]))
+        models = {"xgboost": xgb, "random_forest": _load_forest(d / _FILES["random_forest"]), "catboost": cat}
+        ensembles[kind] = QualityEnsemble(EnsembleConfig.from_dict(cfg), models)
+    return QualityModel(ensembles, schema, dict(meta.get("metadata", {})))

@@ -1,0 +1,135 @@
+"""Training and evaluation of the quality ensemble: stratified k-fold cross-validation with precision,
+recall and ROC-AUC per member and for the ensemble, and the threshold that reaches a target precision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import platform
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sklearn.metrics import precision_score, recall_score, roc_auc_score
+from sklearn.model_selection import StratifiedKFold
+
+from classifiers.ensemble import MODEL_NAMES, EnsembleConfig, QualityEnsemble, QualityModel
+from classifiers.features import FEATURE_SCHEMA
+
+log = logging.getLogger(__name__)
+
+__all__ = ["CVReport", "binary_metrics", "cross_validate", "threshold_for_precision", "train_model"]
+
+
+@dataclass
+class CVReport:
+    """Out-of-fold results. ``metrics[name]`` = {precision, recall, roc_auc} for each member and
+    "ensemble" (precision / recall at the config's threshold, members at 0.5); ``oof`` the ensemble's
+    out-of-fold scores (n,); ``threshold`` the smallest threshold reaching ``target_precision``."""
+
+    folds: int
+    n: int
+    positives: int
+    metrics: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    oof: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    target_precision: float | None = None
+    threshold: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("oof")
+        return d
+
+
+def binary_metrics(y: np.ndarray, scores: np.ndarray, accepted: np.ndarray) -> dict[str, float | None]:
+    """precision, recall of ``accepted`` (n,) bool against ``y`` (n,) {0, 1}; ROC-AUC of ``scores``
+    (None when y has one class)."""
+    auc = float(roc_auc_score(y, scores)) if len(np.unique(y)) == 2 else None
+    return {
+        "precision": float(precision_score(y, accepted, zero_division=0)),
+        "recall": float(recall_score(y, accepted, zero_division=0)),
+        "roc_auc": auc,
+    }
+
+
+def threshold_for_precision(y: np.ndarray, scores: np.ndarray, target: float) -> float | None:
+    """Among thresholds t (the distinct scores) with precision(scores >= t) >= ``target``, the one with
+    the highest recall (the smallest such t); None when no threshold reaches the target."""
+    y = np.asarray(y, dtype=int)
+    best = None
+    for t in np.unique(scores)[::-1]:
+        sel = scores >= t
+        if y[sel].mean() >= target:
+            best = float(t)
+    return best
+
+
+def cross_validate(
+    x: np.ndarray,
+    y: np.ndarray,
+    config: EnsembleConfig | None = None,
+    folds: int = 5,
+    target_precision: float | None = None,
+) -> CVReport:
+    """Stratified ``folds``-fold CV of the ensemble on ``x`` (n, F), ``y`` (n,) {0, 1}."""
+    config = config or EnsembleConfig()
+    y = np.asarray(y, dtype=int)
+    folds = int(min(folds, np.bincount(y, minlength=2).min()))
+    if folds < 2:
+        raise ValueError("cross-validation needs at least two good and two bad examples")
+    member = np.zeros((len(y), len(MODEL_NAMES)))
+    skf = StratifiedKFold(n_splits=folds, shuffle=True, random_state=config.seed)
+    ens = QualityEnsemble(config)
+    for k, (tr, te) in enumerate(skf.split(x, y)):
+        member[te] = QualityEnsemble(config).fit(x[tr], y[tr]).member_proba(x[te])
+        log.debug("fold %d/%d done", k + 1, folds)
+    report = CVReport(folds, len(y), int(y.sum()), target_precision=target_precision)
+    for j, name in enumerate(MODEL_NAMES):
+        report.metrics[name] = binary_metrics(y, member[:, j], member[:, j] >= 0.5)
+    report.oof = ens.combine(member)
+    report.metrics["ensemble"] = binary_metrics(y, report.oof, ens.accept_scores(report.oof))
+    if target_precision is not None:
+        report.threshold = threshold_for_precision(y, report.oof, target_precision)
+    return report
+
+
+def train_model(
+    tables: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    config: EnsembleConfig | None = None,
+    folds: int = 5,
+    target_precision: float | None = None,
+) -> tuple[QualityModel, dict[str, CVReport]]:
+    """Cross-validate, then fit on all rows, one ensemble per scene kind in ``tables`` ({kind: (x, y)}).
+
+    With ``target_precision`` and the "mean" rule, each kind's threshold becomes the CV threshold that
+    reaches it (kept at the config's when none does). Metadata records sizes, CV figures and versions.
+    """
+    import catboost
+    import sklearn
+    import xgboost
+
+    config = config or EnsembleConfig()
+    model = QualityModel(schema=FEATURE_SCHEMA)
+    reports: dict[str, CVReport] = {}
+    for kind, (x, y) in tables.items():
+        report = cross_validate(x, y, config, folds, target_precision)
+        cfg = config
+        if report.threshold is not None and config.rule == "mean":
+            cfg = dataclasses.replace(config, threshold=report.threshold)
+        model.ensembles[kind] = QualityEnsemble(cfg).fit(x, y)
+        reports[kind] = report
+        log.info("%s: %d clips, CV ensemble %s", kind, len(y), report.metrics["ensemble"])
+    model.metadata = {
+        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cv": {k: r.to_dict() for k, r in reports.items()},
+        "versions": {
+            "python": platform.python_version(),
+            "xgboost": xgboost.__version__,
+            "catboost": catboost.__version__,
+            "sklearn": sklearn.__version__,
+        },
+    }
+    return model, reports

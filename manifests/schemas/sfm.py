@@ -1,0 +1,34 @@
+"""Manifest schema of the ``sfm`` stage."""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+from manifests.schema import register_schema
+
+SFM = register_schema(
+    "sfm",
+    [
+        pa.field("mapper", pa.string()),  # "incremental" | "global" | "reference" (poses given)
+        pa.field("init", pa.string()),  # "essential" | "feed-forward:<backend>"
+        pa.field("intrinsics_source", pa.string()),  # "estimated" | "reference"
+        pa.field("n_frames", pa.int64()),
+        pa.field("n_registered", pa.int64()),
+        pa.field("registered_ratio", pa.float64()),
+        pa.field("n_models", pa.int64()),  # models the mapper produced (the largest is kept)
+        pa.field("fov_deg", pa.float64()),  # field of view along the longer image side
+        pa.field("focal_px", pa.float64()),
+        pa.field("distortion_ratio", pa.float64()),  # |r_distorted - r_undistorted| / r at the image corner
+        pa.field("mean_reprojection_error", pa.float64()),  # pixels
+        pa.field("median_parallax_deg", pa.float64()),  # median over points of the widest triangulation angle
+        pa.field("homography_ratio", pa.float64()),  # median H/F inlier ratio of verified pairs (~1: rotation only)
+        pa.field("n_points", pa.int64()),
+        pa.field("n_observations", pa.int64()),
+        pa.field("mean_track_length", pa.float64()),
+        pa.field("pair_consistency", pa.float64()),  # share of verified pairs whose two-view pose agrees with the model
+        pa.field("failed_check", pa.string()),  # name of the first failed check (rejected rows)
+        pa.field("failed_value", pa.float64()),
+        pa.field("checks", pa.string()),  # JSON {check: value}
+        pa.field("mapper_seconds", pa.float64()),
+    ],
+)

@@ -1,0 +1,1 @@
+"""The consistency stage: multi-view depth-consistency valid masks."""

@@ -1,0 +1,1 @@
+"""The ``export`` stage: the unified layout, WebDataset shards and a COLMAP model per accepted clip."""

@@ -1,0 +1,160 @@
+"""The export root: scene names, the completion marker, atomic commits and the sequence list.
+
+The export root is shared by every clip of a run, and export tasks may run in parallel worker
+processes (or on several Ray nodes sharing a file system). Everything that touches the root's shared
+state (claiming a scene name, renaming a finished scene into place, rewriting the sequence list) runs
+under an exclusive ``fcntl`` lock on ``<export_root>/.export.lock``.
+
+A scene directory is complete when it holds ``export.json`` (the marker, written inside the
+temporary directory before the rename). The sequence list is derived from the markers, so it can be
+rebuilt from the directories alone and stays consistent whatever order clips finish in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import re
+import shutil
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+from stages.common.layout import SEQUENCE_LIST_FILE, write_sequence_list
+
+log = logging.getLogger(__name__)
+
+MARKER_FILE = "export.json"
+LOCK_FILE = ".export.lock"
+SHARD_DIR = "shards"
+
+#: Folder names too generic to name a scene; the parent folder's name is used instead.
+GENERIC_FOLDER_NAMES = frozenset(
+    {
+        "images", "image", "imgs", "img", "frames", "frame", "rgb", "color", "colour", "input",
+        "image_l", "image_r", "image_left", "image_right", "left", "right", "dense", "undistorted",
+        "image_0", "image_1", "image_2", "image_3", "cam0", "cam1", "data", "sequence", "video", "videos",
+    }
+)  # fmt: skip
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+#: Names of entries of the export root itself, never used for a scene.
+RESERVED_NAMES = frozenset({SHARD_DIR, SEQUENCE_LIST_FILE, ".claims"})
+CLAIM_DIR = ".claims"
+
+
+class ExportLayoutError(RuntimeError):
+    """The export root cannot be written (name clash that cannot be resolved, bad marker)."""
+
+
+def base_scene_name(source: str | Path) -> str:
+    """A readable scene name for a source: a video's file stem, an image folder's name, or the parent
+    folder's name when the folder is generically named (``strecha_fountain_p11/images`` ->
+    ``strecha_fountain_p11``). Characters outside ``[A-Za-z0-9._-]`` become ``_``."""
+    p = Path(source)
+    if p.suffix and not p.is_dir():
+        raw = p.stem
+    else:
+        raw = p.name
+        parent = p
+        while raw.lower() in GENERIC_FOLDER_NAMES and parent.parent != parent:
+            parent = parent.parent
+            raw = parent.name
+    name = _UNSAFE.sub("_", raw).strip("._-") or "scene"
+    return f"{name}_scene" if name in RESERVED_NAMES else name
+
+
+@contextlib.contextmanager
+def export_lock(root: Path) -> Iterator[None]:
+    """Hold the exclusive lock of an export root (blocking)."""
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / LOCK_FILE, "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def read_marker(scene_dir: Path) -> dict | None:
+    """The completion marker of a scene directory, or None when the directory is not a complete export."""
+    try:
+        return json.loads((scene_dir / MARKER_FILE).read_text())
+    except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError):
+        return None
+
+
+def claim_scene_name(root: Path, base: str, clip_id: str) -> str:
+    """The scene name for ``clip_id``: ``base`` unless another clip holds it, then ``base-<clip id
+    prefix>`` (longer prefixes on a further clash). A name is held by a claim file
+    (``.claims/<name>``, holding the clip id) written here, so two parallel tasks never pick the same
+    name, and a clip keeps its name across reruns. Call under :func:`export_lock`."""
+    claims = root / CLAIM_DIR
+    claims.mkdir(parents=True, exist_ok=True)
+    short = clip_id.replace("-", "")
+    for name in [base] + [f"{base}-{short[:n]}" for n in (8, 12, 32)]:
+        claim = claims / name
+        if claim.is_file():
+            if claim.read_text().strip() == clip_id:
+                return name
+            continue
+        marker = read_marker(root / name)
+        if (root / name).exists() and (marker is None or marker.get("clip_id") != clip_id):
+            continue  # a directory nobody claimed (written by hand, or by an older tool): leave it alone
+        claim.write_text(clip_id + "\n")
+        return name
+    raise ExportLayoutError(f"cannot find a free scene name for clip {clip_id} under {root} (base {base!r})")
+
+
+def staging_dir(root: Path) -> Path:
+    """A fresh hidden directory under the export root for building one scene (same file system, so
+    the final rename is atomic)."""
+    d = root / f".staging-{uuid.uuid4().hex[:12]}"
+    d.mkdir(parents=True)
+    return d
+
+
+def commit_scene(staged: Path, target: Path) -> None:
+    """Rename a fully written scene directory into place, replacing an older export of the same clip.
+    Call under :func:`export_lock`; readers see either the old or the new directory, never a mix."""
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(target, old)
+        os.replace(staged, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(staged, target)
+
+
+def sweep_stale(root: Path, max_age_s: float = 86400.0) -> int:
+    """Delete staging and replaced directories older than ``max_age_s`` (left by killed workers).
+    Call under :func:`export_lock`. Returns how many were removed."""
+    now, n = time.time(), 0
+    for p in root.glob(".*"):
+        stale = p.name.startswith(".staging-") or ".old-" in p.name
+        if stale and p.is_dir() and now - p.stat().st_mtime > max_age_s:
+            shutil.rmtree(p, ignore_errors=True)
+            n += 1
+    return n
+
+
+def complete_scenes(root: Path) -> list[str]:
+    """Names of the complete scene directories under ``root`` (those with a marker), sorted."""
+    if not root.is_dir():
+        return []
+    return sorted(
+        p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith(".") and read_marker(p) is not None
+    )
+
+
+def rebuild_sequence_list(root: Path) -> Path:
+    """Rewrite ``<root>/sequence_list.txt`` from the complete scenes present, atomically. Call under
+    :func:`export_lock` (the temp file name is shared)."""
+    names = complete_scenes(root)
+    path = write_sequence_list(root, names)
+    log.debug("%s: %d scene(s) in %s", root, len(names), SEQUENCE_LIST_FILE)
+    return path

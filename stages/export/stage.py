@@ -1,0 +1,195 @@
+"""The ``export`` stage: an accepted clip's labels to the outputs the trainer reads.
+
+For each clip it writes, under the export root (``export_dir``, default ``<workdir>/export``)::
+
+    <scene>/images/00000.png ...     undistorted RGB frames
+    <scene>/depths/00000.exr ...     float32 z-depth, 0 = invalid (when mvs ran)
+    <scene>/masks/00000.png ...      uint8, 255 = valid, 0 = invalid (when depth or masks exist)
+    <scene>/image_names.json         the frame order of every per-frame array
+    <scene>/cam_from_worlds.npy      (N, 3, 4) float64, camera-from-world, OpenCV axes
+    <scene>/intrinsics.npy           (N, 3, 3) float64, pixels, pixel centres at integer coordinates
+    <scene>/ranking.npy              (N, N) int32 covisibility ranking (see stages.export.ranking)
+    <scene>/sources.json             per frame the source file name or source frame index
+    <scene>/sparse/                  COLMAP binary model, PINHOLE cameras of the exported images
+    <scene>/meta.json                provenance (clip id, source, upstream frame names, geometry stage)
+    <scene>/export.json              completion marker (written last, inside the atomic rename)
+    shards/<scene>-000000.tar ...    WebDataset shards of the same frames (see stages.export.shards)
+    sequence_list.txt                every complete scene under the root, one per line
+
+Depth and translations share one scale (the upstream scene's). The scene is built in a hidden
+staging directory on the same file system and renamed into place under the export root's lock, which
+also rebuilds the sequence list from the completion markers, so parallel workers keep it consistent.
+``export.json`` is also copied into the task's artifact directory.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from manifests.schemas.export import EXPORT
+from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.common.layout import write_scene
+from stages.export.assemble import Assembled, assemble
+from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
+from stages.export.layout_export import (
+    MARKER_FILE,
+    SHARD_DIR,
+    base_scene_name,
+    claim_scene_name,
+    commit_scene,
+    export_lock,
+    rebuild_sequence_list,
+    staging_dir,
+    sweep_stale,
+)
+from stages.export.ranking import covisibility, covisibility_ranking
+from stages.export.shards import shard_regex, write_scene_shards
+from stages.registry import register
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Config(StageConfig):
+    """Where and what to export."""
+
+    export_dir: str | None = None  #: export root; None -> <workdir>/export; relative paths are relative to the workdir
+    write_shards: bool = True  #: also write WebDataset tar shards under <export_dir>/shards/
+    shard_max_mb: float = 1024.0  #: a scene's samples roll over to a new shard once one reaches this size (MB)
+    shard_depth_format: Literal["exr", "npy"] = "exr"  #: depth member of a sample: depth.exr or depth.npy
+    image_format: Literal["png", "jpg"] = "png"  #: png is lossless (exact round trip); jpg is smaller
+    write_sparse: bool = True  #: write <scene>/sparse/ (COLMAP) when the sfm stage left a model
+    write_ranking: bool = True  #: write <scene>/ranking.npy from covisibility of the sparse points
+    min_frames: int = 1  #: fewer exported frames than this rejects the clip
+
+    def __post_init__(self) -> None:
+        if self.shard_max_mb <= 0 or self.min_frames < 1:
+            raise ValueError("export.shard_max_mb must be positive and export.min_frames >= 1")
+
+
+@register
+class ExportStage(Stage):
+    name = "export"
+    version = 1
+    requires = ("sfm",)
+    optional = ("mvs", "consistency", "quality", "masks")
+    Config = Config
+    resources = Resources(cpus=1, memory_mb=2048)
+    schema = EXPORT
+
+    def export_root(self, workdir: Path) -> Path:
+        d = self.config.export_dir
+        if d is None:
+            return (workdir / "export").resolve()
+        p = Path(d).expanduser()
+        return (p if p.is_absolute() else workdir / p).resolve()
+
+    def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        cfg = self.config
+        ext = cfg.image_format
+        got = assemble(ctx, ext)  # ExportInputError (a StageError) when upstream scenes are unusable
+        scene = got.scene
+        if len(scene) < cfg.min_frames:
+            return StageResult.rejected(f"{len(scene)} frame(s) to export; at least {cfg.min_frames} needed")
+        root = self.export_root(ctx.workdir)
+        with export_lock(root):
+            name = claim_scene_name(root, base_scene_name(clip.source), clip.clip_id)
+        staged = staging_dir(root)
+        try:
+            return self._write(clip, ctx, root, name, staged, got)
+        finally:
+            shutil.rmtree(staged, ignore_errors=True)
+
+    def _write(
+        self, clip: ClipInput, ctx: StageContext, root: Path, name: str, staged: Path, got: Assembled
+    ) -> StageResult:
+        cfg = self.config
+        scene = got.scene
+        sizes = [(im.shape[1], im.shape[0]) for im in scene.images]
+        rec, sparse_info = None, None
+        model = find_model_dir(ctx.upstream_dir("sfm") / "sparse") if cfg.write_sparse or cfg.write_ranking else None
+        if model is not None:
+            rec, sparse_info = build_sparse(
+                model, got.upstream_names, scene.image_names, scene.intrinsics, scene.cam_from_worlds, sizes
+            )
+            if cfg.write_ranking:
+                scene.ranking = covisibility_ranking(covisibility(sparse_info.tracks, len(scene)))
+        elif cfg.write_sparse or cfg.write_ranking:
+            log.info("%s: no COLMAP model from sfm; exporting without sparse/ and ranking.npy", clip.clip_id[:8])
+        scene.extra = {
+            "clip_id": clip.clip_id,
+            "source": clip.source,
+            "geometry_stage": got.geometry_stage,
+            "upstream_frame_names": got.upstream_names,
+            "masks_from": got.masks_from,
+            "sparse_points": None if sparse_info is None else sparse_info.n_points,
+            "sparse_reprojection_px": None if sparse_info is None else sparse_info.mean_reprojection_px,
+            "conventions": "cam_from_worlds: OpenCV camera-from-world; intrinsics: pixels, pixel centres at "
+            "integer coordinates; depth: z-depth in the scale of the translations, 0 = invalid",
+        }
+        scene_dir = write_scene(staged / "scene", scene)
+        if rec is not None and cfg.write_sparse:
+            write_sparse(rec, scene_dir / "sparse")
+        staged_shards: list[Path] = []
+        if cfg.write_shards:
+            staged_shards = write_scene_shards(
+                scene_dir,
+                scene,
+                name,
+                staged / "shards",
+                max_bytes=cfg.shard_max_mb * 1e6,
+                depth_format=cfg.shard_depth_format,
+            )
+        shard_dir = root / SHARD_DIR
+        final_shards = [shard_dir / p.name for p in staged_shards]
+        marker = {
+            "clip_id": clip.clip_id,
+            "source": clip.source,
+            "scene_name": name,
+            "frames": len(scene),
+            "has_depth": scene.depths is not None,
+            "has_masks": scene.masks is not None,
+            "has_sparse": rec is not None and cfg.write_sparse,
+            "geometry_stage": got.geometry_stage,
+            "shards": [f"{SHARD_DIR}/{p.name}" for p in staged_shards],
+        }
+        (scene_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
+        with export_lock(root):
+            commit_scene(scene_dir, root / name)
+            _commit_shards(shard_dir, name, staged_shards)
+            rebuild_sequence_list(root)
+            sweep_stale(root)
+        (ctx.artifact_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
+        log.info("exported %s: %d frames -> %s (%d shard(s))", name, len(scene), root / name, len(final_shards))
+        return StageResult(
+            columns={
+                "scene_name": name,
+                "export_path": str(root / name),
+                "shard_paths": [str(p) for p in final_shards],
+                "frames_written": len(scene),
+                "has_depth": marker["has_depth"],
+                "has_masks": marker["has_masks"],
+                "has_sparse": marker["has_sparse"],
+                "geometry_stage": got.geometry_stage,
+            }
+        )
+
+
+def _commit_shards(shard_dir: Path, scene_name: str, staged: list[Path]) -> None:
+    """Move a scene's new shards into place and delete its older shards that the new export does not
+    overwrite (an earlier export with more shards). Call under the export lock."""
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    keep = {p.name for p in staged}
+    pattern = shard_regex(scene_name)
+    for old in shard_dir.iterdir():
+        if pattern.fullmatch(old.name) and old.name not in keep:
+            old.unlink()
+    for p in staged:
+        os.replace(p, shard_dir / p.name)

@@ -1,0 +1,265 @@
+"""PatchMatch multi-view stereo in PyTorch (after Schönberger et al., ECCV 2016 / COLMAP).
+
+Per reference frame and pixel a plane hypothesis (z-depth + normal, reference camera frame) is refined by
+red-black propagation and random perturbation (:mod:`stages.mvs.propagation`) under a bilateral-weighted
+NCC cost over the selected source views (:mod:`stages.mvs.cost`), aggregated as the mean of the best
+``top_k`` views (a simple occlusion-robust stand-in for COLMAP's probabilistic view selection). A
+coarse-to-fine pyramid initialises each level from the one below. Then ``geom_passes`` passes add the
+forward-backward reprojection error through the other frames' depth maps (geometric consistency).
+
+Everything is vectorised over pixels; it runs on CPU or CUDA.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from stages.common.geometry import relative_pose, scale_intrinsics
+from stages.mvs.cost import (
+    MAX_COST,
+    CostOptions,
+    RefPatches,
+    ViewGeometry,
+    aggregate,
+    patch_offsets,
+    ref_patches,
+    view_costs,
+)
+from stages.mvs.propagation import PropagationOptions, checkerboard, patchmatch_sweeps, random_depths, random_normals
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PatchMatchOptions:
+    """Options of the whole solver."""
+
+    cost: CostOptions = field(default_factory=CostOptions)  #: patch / NCC / geometric-term parameters
+    propagation: PropagationOptions = field(default_factory=PropagationOptions)  #: perturbation schedule
+    levels: int = 2  #: pyramid levels (1 = full resolution only); each level halves the size
+    coarse_iterations: int = 4  #: red-black sweeps on each coarser level
+    fine_iterations: int = 1  #: red-black sweeps on the full-resolution level
+    geom_passes: int = 1  #: geometric-consistency passes after the photometric one (0 = none)
+    geom_iterations: int = 1  #: sweeps per geometric pass
+    top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
+    max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
+    chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory)
+    seed: int = 0  #: random seed (results are deterministic per device)
+    device: str = "cpu"  #: torch device
+
+
+@dataclass
+class PatchMatchResult:
+    """Per frame, at full resolution: ``depths`` (N, H, W) float32 z-depth (0 = invalid), ``normals``
+    (N, H, W, 3) float32 unit normals in the camera frame (OpenCV axes, facing the camera), ``costs``
+    (N, H, W) float32 final aggregated cost (``MAX_COST``-ish where invalid)."""
+
+    depths: np.ndarray
+    normals: np.ndarray
+    costs: np.ndarray
+    seconds: float = 0.0
+
+
+@dataclass
+class _Level:
+    gray: list[torch.Tensor]  # per frame (H, W)
+    k: np.ndarray  # (N, 3, 3)
+    size: tuple[int, int]
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        return img.astype(np.float32) / 255.0
+    return cv2.cvtColor(np.asarray(img, dtype=np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+
+
+def _pyramid(images: Sequence[np.ndarray], k: np.ndarray, levels: int, device: torch.device) -> list[_Level]:
+    """Finest level first."""
+    h, w = images[0].shape[:2]
+    grays = [_gray(im) for im in images]
+    out = []
+    for lvl in range(levels):
+        hl, wl = max(8, round(h / 2**lvl)), max(8, round(w / 2**lvl))
+        g = grays if lvl == 0 else [cv2.resize(im, (wl, hl), interpolation=cv2.INTER_AREA) for im in grays]
+        kl = k if lvl == 0 else scale_intrinsics(k, wl / w, hl / h)
+        out.append(_Level([torch.from_numpy(x).to(device) for x in g], kl, (hl, wl)))
+    return out
+
+
+class _Frame:
+    """Solver state of one reference frame at one level."""
+
+    def __init__(
+        self,
+        i: int,
+        lvl: _Level,
+        cams: np.ndarray,
+        sources: Sequence[int],
+        opts: PatchMatchOptions,
+        device: torch.device,
+    ) -> None:
+        self.size = lvl.size
+        h, w = lvl.size
+        f32 = torch.float32
+        k_inv = torch.tensor(np.linalg.inv(lvl.k[i]), dtype=f32, device=device)
+        rel = np.stack([relative_pose(cams[i], cams[j]) for j in sources])
+        self.views = ViewGeometry(
+            k_inv=k_inv,
+            k_src=torch.tensor(lvl.k[list(sources)], dtype=f32, device=device),
+            r=torch.tensor(rel[:, :, :3], dtype=f32, device=device),
+            t=torch.tensor(rel[:, :, 3], dtype=f32, device=device),
+            images=torch.stack([lvl.gray[j] for j in sources])[:, None],
+        )
+        self.offsets = patch_offsets(opts.cost, device)
+        self.colours = checkerboard(h, w, device)
+        self.patches = [ref_patches(lvl.gray[i], c, self.offsets, opts.cost) for c in self.colours]
+        y, x = torch.meshgrid(torch.arange(h, device=device), torch.arange(w, device=device), indexing="ij")
+        pix = torch.stack([x.reshape(-1), y.reshape(-1), torch.ones(h * w, device=device, dtype=x.dtype)], -1).to(f32)
+        self.rays = pix @ k_inv.T
+        self.opts = opts
+        self.geometric = False
+
+    def cost(self, patches: RefPatches, depth: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+        out = torch.empty_like(depth)
+        step = self.opts.chunk_pixels
+        k = self.opts.top_k
+        for s in range(0, depth.shape[0], step):
+            sl = slice(s, s + step)
+            sub = RefPatches(patches.pix[sl], patches.xy[sl], patches.w[sl], patches.wa[sl], patches.var[sl])
+            c = view_costs(sub, depth[sl], normal[sl], self.views, self.offsets, self.opts.cost, self.geometric)
+            out[sl] = aggregate(c, k)
+        return out
+
+    def full_cost(self, depth: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+        cost = torch.empty_like(depth)
+        for c, p in zip(self.colours, self.patches, strict=True):
+            cost[c] = self.cost(p, depth[c], normal[c])
+        return cost
+
+    def sweep(
+        self,
+        depth: torch.Tensor,
+        normal: torch.Tensor,
+        cost: torch.Tensor,
+        depth_range: tuple[float, float],
+        iterations: int,
+        gen: torch.Generator,
+    ) -> None:
+        """``iterations`` red-black sweeps over this frame's (H*W,) depth / (H*W, 3) normal / cost, in place."""
+        opts = self.opts.propagation
+        opts = PropagationOptions(iterations, opts.depth_perturbation, opts.normal_perturbation, opts.max_normal_angle)
+        patchmatch_sweeps(
+            depth,
+            normal,
+            cost,
+            self.rays,
+            self.size,
+            self.colours,
+            lambda ci, d, n: self.cost(self.patches[ci], d, n),
+            depth_range,
+            opts,
+            gen,
+        )
+
+
+def _upsample(
+    depth: torch.Tensor, normal: torch.Tensor, src: tuple[int, int], dst: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    d = F.interpolate(depth.reshape(1, 1, *src), size=dst, mode="nearest").reshape(-1)
+    n = F.interpolate(normal.T.reshape(1, 3, *src), size=dst, mode="bilinear", align_corners=False)
+    n = n.reshape(3, -1).T
+    return d, n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def run_patchmatch(
+    images: Sequence[np.ndarray],
+    intrinsics: np.ndarray,
+    cam_from_worlds: np.ndarray,
+    sources: Sequence[Sequence[int]],
+    depth_ranges: np.ndarray,
+    masks: np.ndarray | None = None,
+    opts: PatchMatchOptions | None = None,
+) -> PatchMatchResult:
+    """Dense depth for every frame.
+
+    images: N (H, W, 3) uint8 RGB (or (H, W) grey), undistorted pinhole, all one size.
+    intrinsics: (N, 3, 3) pixels, pixel centres at integer coordinates. cam_from_worlds: (N, 3, 4),
+    camera-from-world, OpenCV axes. sources: per frame the indices of its source views (a frame with
+    none gets no depth). depth_ranges: (N, 2) [min, max] z-depth in scene units. masks: (N, H, W) bool,
+    True = no depth wanted (movable objects), or None.
+    """
+    opts = opts or PatchMatchOptions()
+    device = torch.device(opts.device)
+    t0 = time.perf_counter()
+    n = len(images)
+    h, w = images[0].shape[:2]
+    cams = np.asarray(cam_from_worlds, dtype=np.float64)
+    pyr = _pyramid(images, np.asarray(intrinsics, dtype=np.float64), max(1, opts.levels), device)
+    depths = torch.zeros(n, h * w, device=device)
+    normals = torch.zeros(n, h * w, 3, device=device)
+    costs = torch.full((n, h * w), MAX_COST, device=device)
+    for i in range(n):
+        if not sources[i]:
+            continue
+        gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i)
+        rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
+        depth = normal = None
+        prev = None
+        for li in reversed(range(len(pyr))):
+            fr = _Frame(i, pyr[li], cams, sources[i], opts, device)
+            m = fr.size[0] * fr.size[1]
+            if depth is None:
+                depth = random_depths(m, rng[0], rng[1], gen, device)
+                normal = random_normals(fr.rays, opts.propagation.max_normal_angle, gen)
+            else:
+                depth, normal = _upsample(depth, normal, prev, fr.size)
+            cost = fr.full_cost(depth, normal)
+            fr.sweep(depth, normal, cost, rng, opts.fine_iterations if li == 0 else opts.coarse_iterations, gen)
+            prev = fr.size
+        depths[i], normals[i], costs[i] = depth, normal, cost
+        log.debug("frame %d photometric: median cost %.3f", i, float(cost.median()))
+    for p in range(opts.geom_passes):
+        src_depths = depths.clone()
+        if masks is not None:
+            src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
+        src_depths[costs > opts.max_cost] = 0
+        for i in range(n):
+            if not sources[i]:
+                continue
+            gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
+            rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
+            fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
+            fr.views.depths = src_depths[list(sources[i])].reshape(len(sources[i]), h, w)
+            fr.geometric = True
+            depth, normal = depths[i].clone(), normals[i].clone()
+            cost = fr.full_cost(depth, normal)
+            fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen)
+            depths[i], normals[i], costs[i] = depth, normal, cost
+    bad = costs > opts.max_cost
+    if masks is not None:
+        bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
+    rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)
+    bad |= (depths < rngs[:, :1]) | (depths > rngs[:, 1:])
+    depths[bad] = 0
+    secs = time.perf_counter() - t0
+    return PatchMatchResult(
+        depths=depths.reshape(n, h, w).cpu().numpy().astype(np.float32),
+        normals=normals.reshape(n, h, w, 3).cpu().numpy().astype(np.float32),
+        costs=costs.reshape(n, h, w).cpu().numpy().astype(np.float32),
+        seconds=secs,
+    )
+
+
+def pick_device(name: str) -> str:
+    """``"auto"`` -> ``"cuda"`` when available, else ``"cpu"``; other names pass through."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name

@@ -1,0 +1,88 @@
+"""Shot cuts: a frame that the previous one cannot be warped into.
+
+Score of a consecutive pair (a, b): the mean absolute grey difference (0-255) between ``a`` and ``b``
+warped back onto ``a`` by dense flow, on a small blurred copy. Continuous footage, even with fast
+motion, is explained by flow (a few grey levels); a cut is not (tens). A pair is a cut when its score is
+at least ``min_score`` and ``ratio`` times the median score of the ``window`` pairs around it (so a
+noisy or fast clip raises its own bar).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stages.ingest.media import probe, read_frames
+from stages.prefilter.heuristic.flow import dis_flow, warp_back
+
+log = logging.getLogger(__name__)
+
+
+def pair_scores(gray: Sequence[np.ndarray]) -> np.ndarray:
+    """(N-1,) flow-compensated residual (grey levels 0-255) of each consecutive pair of (h, w) uint8."""
+    out = np.zeros(max(len(gray) - 1, 0))
+    prev = None
+    for i, g in enumerate(gray):
+        g = cv2.GaussianBlur(g, (3, 3), 0)
+        if prev is not None:
+            flow = dis_flow(prev, g, cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+            back = warp_back(g, flow)
+            out[i - 1] = float(np.abs(back.astype(np.float32) - prev.astype(np.float32)).mean())
+        prev = g
+    return out
+
+
+def find_cuts(scores: np.ndarray, *, min_score: float, ratio: float, window: int) -> list[int]:
+    """Indices i (first frame of a new shot; pair i-1 -> i) whose score passes both tests."""
+    cuts = []
+    for k, s in enumerate(scores):
+        lo, hi = max(0, k - window), min(len(scores), k + window + 1)
+        around = np.concatenate([scores[lo:k], scores[k + 1 : hi]])
+        base = float(np.median(around)) if len(around) else 0.0
+        if s >= min_score and s >= ratio * base:
+            cuts.append(k + 1)
+    return cuts
+
+
+def dense_grey(source: str | Path, *, max_side: int, max_frames: int) -> tuple[list[int], list[np.ndarray]]:
+    """Decode a video at small size: every frame, or an even stride when it has more than ``max_frames``.
+
+    Returns (decoded-frame indices, grey uint8 frames).
+    """
+    info = probe(source, count="packets")
+    step = max(1, int(np.ceil(info.n_frames / max_frames)))
+    idx = list(range(0, info.n_frames, step))
+    frames = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for _, f in read_frames(source, idx, max_side=max_side)]
+    idx = idx[: len(frames)]
+    log.debug("dense pass of %s: %d frames at stride %d", source, len(frames), step)
+    return idx, frames
+
+
+def score_margin(scores: np.ndarray, cuts: list[int], min_score: float) -> float:
+    """Largest non-cut pair score / min_score (< 1: every continuous pair is below the bar)."""
+    rest = np.delete(scores, [c - 1 for c in cuts]) if len(scores) else scores
+    return float(rest.max() / min_score) if len(rest) else 0.0
+
+
+def shares_scene(a: np.ndarray, b: np.ndarray, *, min_inliers: int) -> tuple[bool, int]:
+    """Do grey frames ``a`` and ``b`` see the same rigid scene? SIFT + ratio test + fundamental-matrix
+    RANSAC; (inliers >= min_inliers, inliers). Confirms a candidate cut where frames are sparse (image
+    folders), where flow cannot follow large motion."""
+    sift = cv2.SIFT_create(1000)
+    ka, da = sift.detectAndCompute(a, None)
+    kb, db = sift.detectAndCompute(b, None)
+    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+        return False, 0
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, *rest in pairs if rest and m.distance < 0.8 * rest[0].distance]
+    if len(good) < 8:
+        return False, len(good)
+    pa = np.float32([ka[m.queryIdx].pt for m in good])
+    pb = np.float32([kb[m.trainIdx].pt for m in good])
+    F, inl = cv2.findFundamentalMat(pa, pb, cv2.USAC_MAGSAC, 1.5, 0.999, 2000)
+    n = int(inl.sum()) if F is not None and inl is not None else 0
+    return n >= min_inliers, n

@@ -1,0 +1,91 @@
+"""Parallax: does the camera translate, or only stay put / rotate / zoom?
+
+Points (Shi-Tomasi corners) are tracked with pyramidal KLT from an anchor frame through the following
+frames (forward-backward checked) for up to ``span`` frames. For each anchor and its last frame:
+
+- ``motion``: median displacement of the tracked points, as a fraction of the image diagonal
+  (about 0 for a stationary camera, whatever moves in front of it);
+- ``parallax``: the 80th percentile of the transfer errors of the best homography (least median of squares) on the
+  points consistent with the pair's fundamental matrix (USAC MAGSAC), as a fraction of the image
+  diagonal. A rotating or zooming camera, or a planar scene, is a homography: parallax ~ tracking
+  noise. Translation in front of depth leaves a residual no homography removes.
+
+Clip scores are medians over anchors. Units: fraction of the image diagonal (resolution-free).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+_LK = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+
+
+@dataclass(frozen=True)
+class ParallaxScores:
+    motion: float  # median over anchors of the median point displacement / diagonal
+    parallax: float  # median over anchors of the p80 LMedS-homography residual on F-inliers / diagonal
+    n_pairs: int  # anchors that kept enough tracks
+
+
+def track(gray: Sequence[np.ndarray], start: int, span: int, *, min_points: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Track corners of ``gray[start]`` through the next frames; (p0, p1) (M, 2) float32 at the last
+    frame reached (stops early when fewer than ``min_points`` survive)."""
+    p0 = cv2.goodFeaturesToTrack(gray[start], maxCorners=800, qualityLevel=0.01, minDistance=5, blockSize=5)
+    if p0 is None:
+        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
+    p0 = p0.reshape(-1, 2)
+    cur, keep = p0.copy(), np.ones(len(p0), bool)
+    best = (p0, p0)
+    for j in range(start + 1, min(start + span + 1, len(gray))):
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(gray[j - 1], gray[j], cur.reshape(-1, 1, 2), None, **_LK)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray[j], gray[j - 1], nxt, None, **_LK)
+        nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
+        ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - cur, axis=1) < 1.0)
+        keep &= ok
+        if keep.sum() < min_points:
+            break
+        cur = nxt
+        best = (p0[keep], cur[keep])
+    return best
+
+
+def pair_parallax(p0: np.ndarray, p1: np.ndarray, threshold_px: float, percentile: float = 80.0) -> tuple[float, float]:
+    """(median displacement, ``percentile`` of the LMedS-homography residuals on F-inliers), pixels."""
+    motion = float(np.median(np.linalg.norm(p1 - p0, axis=1)))
+    if len(p0) < 15 or motion < 1e-6:
+        return motion, 0.0
+    F, inl = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
+    if F is None or inl is None or inl.sum() < 12:
+        return motion, 0.0
+    q0, q1 = p0[inl.ravel() == 1], p1[inl.ravel() == 1]
+    H, _ = cv2.findHomography(q0, q1, cv2.LMEDS)
+    if H is None:
+        return motion, 0.0
+    pred = cv2.perspectiveTransform(q0.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+    return motion, float(np.percentile(np.linalg.norm(pred - q1, axis=1), percentile))
+
+
+def parallax_scores(
+    gray: Sequence[np.ndarray], *, span: int, anchors: int, threshold_px: float = 1.0
+) -> ParallaxScores:
+    """Scores over up to ``anchors`` evenly spread anchor frames of (h, w) uint8 grey frames."""
+    n = len(gray)
+    if n < 2:
+        return ParallaxScores(0.0, 0.0, 0)
+    diag = float(np.hypot(*gray[0].shape[:2]))
+    starts = sorted({round(i * (n - 2) / max(anchors - 1, 1)) for i in range(anchors)}) if n > 2 else [0]
+    motions, parallaxes = [], []
+    for s in starts:
+        p0, p1 = track(gray, s, span)
+        if len(p0) < 15:
+            continue
+        m, p = pair_parallax(p0, p1, threshold_px)
+        motions.append(m / diag)
+        parallaxes.append(p / diag)
+    if not motions:
+        return ParallaxScores(0.0, 0.0, 0)
+    return ParallaxScores(float(np.median(motions)), float(np.median(parallaxes)), len(motions))

@@ -1,0 +1,155 @@
+"""The ``quality`` stage: geometric features of a clip's reconstruction, the paper's rule checks and,
+with a trained model, the XGBoost + random-forest + CatBoost verdict (VGGT-Omega, "Supervised geometric
+filtering" and supplement "Annotation Filtering Criteria").
+
+Reads the deepest upstream ``scene/`` (consistency, mvs, sfm: cameras, depths, valid masks), sfm's
+``sparse/`` COLMAP model (points, tracks), upstream manifest statistics, and the prefilter's
+``scene_dynamics`` to choose the static or the dynamic model. Artifact: ``features.json``
+({"features": {...}, "scene_kind", "score", "accept", "failed_rules", "deciding"}).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from classifiers.ensemble import QualityModel
+from classifiers.features import FEATURE_SCHEMA, compute_features
+from classifiers.io import MODEL_FILE, load_model
+from manifests.schemas.quality import QUALITY
+from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.quality.inputs import load_scene, read_sparse, upstream_stats
+from stages.registry import register
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Config(StageConfig):
+    """Rule thresholds (the paper's SfM heuristics) and the classifier model to apply."""
+
+    model_dir: str | None = None  #: trained model directory (annotate classifier train); None = rules only
+    default_dynamics: Literal["static", "dynamic"] = "static"  #: scene kind when no prefilter verdict exists
+    min_registered_ratio: float = 0.995  #: reject below this share of registered frames (paper: 99.5%)
+    fov_min_deg: float = 30.0  #: reject a field of view below this, degrees
+    fov_max_deg: float = 120.0  #: reject a field of view above this, degrees
+    max_distortion_ratio: float = 0.1  #: reject a larger sfm distortion ratio
+    deciding_features: int = 3  #: how many deciding features a rejection reason names
+
+
+def _scene_kind(upstream: Mapping[str, Mapping[str, Any]], default: str) -> str:
+    value = upstream.get("prefilter", {}).get("scene_dynamics")
+    if isinstance(value, str) and value.strip().lower() in ("static", "dynamic"):
+        return value.strip().lower()
+    return default
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.3g}"
+
+
+def rule_failures(features: Mapping[str, float], cfg: Config) -> list[str]:
+    """The paper's heuristic checks on registration ratio, field of view and distortion; a check whose
+    input is NaN (not reported upstream) is skipped. The field of view is sfm's, else the cameras'."""
+    out = []
+    reg = features["sfm_registered_ratio"]
+    if not math.isnan(reg) and reg < cfg.min_registered_ratio:
+        out.append(f"registered ratio {_fmt(reg)} < {cfg.min_registered_ratio}")
+    fov = features["sfm_fov_deg"] if not math.isnan(features["sfm_fov_deg"]) else features["fov_deg"]
+    if not math.isnan(fov) and not cfg.fov_min_deg <= fov <= cfg.fov_max_deg:
+        out.append(f"field of view {_fmt(fov)} deg outside [{cfg.fov_min_deg}, {cfg.fov_max_deg}]")
+    dist = features["sfm_distortion_ratio"]
+    if not math.isnan(dist) and dist > cfg.max_distortion_ratio:
+        out.append(f"distortion ratio {_fmt(dist)} > {cfg.max_distortion_ratio}")
+    return out
+
+
+@register
+class QualityStage(Stage):
+    name = "quality"
+    version = 1
+    requires = ("sfm",)
+    optional = ("mvs", "consistency", "prefilter")
+    Config = Config
+    resources = Resources(cpus=1, memory_mb=2048)
+    schema = QUALITY
+
+    _model: QualityModel | None = None
+    _model_id: str | None = None
+
+    def setup(self) -> None:
+        """Load the model once per worker (raises SchemaMismatchError / ModelFormatError)."""
+        if self.config.model_dir is not None and self._model is None:
+            root = Path(self.config.model_dir)
+            self._model = load_model(root)
+            self._model_id = hashlib.sha256((root / MODEL_FILE).read_bytes()).hexdigest()[:16]
+            log.info("quality model %s (%s) loaded", root, self._model_id)
+
+    def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        cfg = self.config
+        self.setup()
+        stage, scene_path, scene = load_scene(ctx.upstream_dirs)
+        sparse = None
+        if "sfm" in ctx.upstream_dirs:
+            sparse = read_sparse(Path(ctx.upstream_dirs["sfm"]) / "sparse", scene.image_names)
+        feats = compute_features(
+            scene.cam_from_worlds,
+            scene.intrinsics,
+            points=None if sparse is None else sparse.points,
+            visibility=None if sparse is None else sparse.visibility,
+            track_lengths=None if sparse is None else sparse.track_lengths,
+            reproj_errors=None if sparse is None else sparse.errors[~np.isnan(sparse.errors)],
+            depths=scene.depths,
+            masks=scene.masks,
+            upstream=upstream_stats(upstream, len(scene)),
+        )
+        kind = _scene_kind(upstream, cfg.default_dynamics)
+        failed = rule_failures(feats, cfg)
+        try:
+            scene_dir = str(scene_path.resolve().relative_to(Path(ctx.workdir).resolve()))
+        except ValueError:
+            scene_dir = str(scene_path.resolve())
+        columns: dict[str, Any] = {n: (None if math.isnan(v) else v) for n, v in feats.items()}
+        columns.update(
+            feature_schema_version=FEATURE_SCHEMA.version,
+            scene_stage=stage,
+            scene_dir=scene_dir,
+            scene_kind=kind,
+            classifier="none",
+            failed_rules="; ".join(failed) or None,
+        )
+        reasons = list(failed)
+        deciding: list[tuple[str, float]] = []
+        accept = not failed
+        if self._model is not None:
+            score, ok, members = self._model.score(feats, kind)
+            columns.update(classifier="ensemble", model_id=self._model_id, score=score)
+            columns.update({f"score_{k}": v for k, v in members.items()})
+            if not ok:
+                deciding = self._model.deciding_features(feats, kind, cfg.deciding_features)
+                ecfg = self._model.ensemble_for(kind).config
+                need = f"< {ecfg.threshold:.3f}" if ecfg.rule == "mean" else f"(fewer than {ecfg.votes} of 3 votes)"
+                named = ", ".join(f"{n}={_fmt(v)}" for n, v in deciding)
+                reasons.append(f"classifier score {score:.3f} {need} ({kind} model); deciding: {named}")
+            accept = accept and ok
+        columns["accept"] = accept
+        record = {
+            "features": {n: (None if math.isnan(v) else v) for n, v in feats.items()},
+            "scene_kind": kind,
+            "score": columns.get("score"),
+            "accept": accept,
+            "failed_rules": failed,
+            "deciding": deciding,
+        }
+        (ctx.artifact_dir / "features.json").write_text(json.dumps(record, indent=1, allow_nan=False))
+        if not accept:
+            return StageResult.rejected("; ".join(reasons), **columns)
+        return StageResult(columns=columns)

@@ -1,0 +1,143 @@
+"""Heuristic checks of a reconstruction (the paper's filters plus guards against wrong-but-registered models).
+
+Definitions (all on the clip's shared camera, the largest model):
+
+- ``registered_ratio``: registered frames / frames.
+- ``fov_deg``: field of view along the longer image side, 2 atan(L / 2f).
+- ``distortion_ratio``: at the image corner (0, 0), |r_d - r_u| / r_d, where r_d is the corner's distance to the
+  principal point and r_u the distance at which the corner's undistorted ray lands in the pinhole image.
+- ``homography_ratio``: median over verified pairs of (homography inliers / fundamental inliers), from the
+  matches stage; near 1 when every pair is explained by a homography: pure rotation (or a planar scene), where
+  depth is unobservable. Checked before mapping.
+- ``median_parallax_deg``: median over 3D points of the widest angle between the rays of its observations.
+- ``pair_consistency``: share of verified image pairs (up to a cap, most inliers first) whose relative pose,
+  re-estimated from their matches with the refined camera (USAC essential matrix), agrees with the model's
+  (rotation within ``max_rot_err`` and translation direction within ``max_dir_err``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pycolmap
+
+from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Check thresholds; see the module doc for definitions. None disables a check."""
+
+    min_registered_ratio: float | None = 0.995
+    min_fov_deg: float | None = 30.0
+    max_fov_deg: float | None = 120.0
+    max_distortion_ratio: float | None = 0.1
+    max_homography_ratio: float | None = 0.95
+    min_median_parallax_deg: float | None = 1.0
+    max_reprojection_error: float | None = 2.0
+    min_pair_consistency: float | None = 0.8
+
+
+def cam_from_world(image: pycolmap.Image) -> np.ndarray:
+    """(3, 4) camera-from-world of a registered image, OpenCV axes."""
+    return np.asarray(image.cam_from_world().matrix(), dtype=np.float64)
+
+
+def fov_deg(camera: pycolmap.Camera) -> float:
+    f = float(np.mean([camera.focal_length_x, camera.focal_length_y]))
+    return float(np.degrees(2 * np.arctan(max(camera.width, camera.height) / (2 * f))))
+
+
+def distortion_ratio(camera: pycolmap.Camera) -> float:
+    c = np.array([camera.principal_point_x, camera.principal_point_y])
+    corner = np.array([[0.0, 0.0]])
+    ray = np.asarray(camera.cam_from_img(corner)).reshape(-1, 2)[0]
+    r_u = float(np.linalg.norm(ray * np.array([camera.focal_length_x, camera.focal_length_y])))
+    r_d = float(np.linalg.norm(corner[0] - c))
+    return abs(r_d - r_u) / max(r_d, 1e-9)
+
+
+def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 20000, seed: int = 0) -> float:
+    centres = {iid: np.asarray(im.projection_center()) for iid, im in rec.images.items()}
+    ids = list(rec.points3D.keys())
+    if not ids:
+        return 0.0
+    if len(ids) > max_points:
+        ids = list(np.random.default_rng(seed).choice(ids, max_points, replace=False))
+    angles = np.empty(len(ids))
+    for k, pid in enumerate(ids):
+        p = rec.points3D[int(pid)]
+        cs = np.array([centres[el.image_id] for el in p.track.elements])
+        rays = p.xyz - cs
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+        cos = np.clip(rays @ rays.T, -1.0, 1.0)
+        angles[k] = np.degrees(np.arccos(cos.min()))
+    return float(np.median(angles))
+
+
+def pair_consistency(
+    rec: pycolmap.Reconstruction,
+    image_ids: Sequence[int],
+    keypoints: Sequence[np.ndarray],
+    matches: dict[tuple[int, int], np.ndarray],
+    max_pairs: int = 150,
+    max_rot_err: float = 5.0,
+    max_dir_err: float = 25.0,
+    min_matches: int = 40,
+) -> tuple[float, int]:
+    """(share of consistent pairs, pairs tested); (1.0, 0) when no pair qualifies."""
+    reg = {iid for iid in rec.reg_image_ids()}
+    cam = next(iter(rec.cameras.values()))
+    f = float(np.mean([cam.focal_length_x, cam.focal_length_y]))
+    cand = [
+        (len(m), p)
+        for p, m in matches.items()
+        if len(m) >= min_matches and image_ids[p[0]] in reg and image_ids[p[1]] in reg
+    ]
+    cand.sort(reverse=True)
+    ok = tested = 0
+    for _, (i, j) in cand[:max_pairs]:
+        m = matches[(i, j)]
+        x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
+        x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
+        e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, 1.5 / f)
+        if e is None or e.shape != (3, 3):
+            continue
+        n_in, r, t, _ = cv2.recoverPose(e, x1, x2, np.eye(3), mask=mask)
+        if n_in < min_matches // 2:
+            continue
+        rel = relative_pose(cam_from_world(rec.images[image_ids[i]]), cam_from_world(rec.images[image_ids[j]]))
+        tested += 1
+        rot_err = float(rotation_angle_deg(rel[:, :3].T @ r))
+        dir_err = float(angle_between_deg(rel[:, 3], t.ravel()))
+        ok += int(rot_err <= max_rot_err and dir_err <= max_dir_err)
+    return (ok / tested if tested else 1.0), tested
+
+
+def homography_ratio(two_view: Sequence[dict]) -> float:
+    """Median h_ratio over the verified pairs of the matches stage's two_view.json entries (0 when none)."""
+    h = [p["h_ratio"] for p in two_view if p.get("inliers", 0) > 0]
+    return float(np.median(h)) if h else 0.0
+
+
+def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float] | None:
+    """The first failed check as (name, value), in a fixed order, or None when all pass."""
+    rules = [
+        ("registered_ratio", th.min_registered_ratio, None),
+        ("fov_deg", th.min_fov_deg, th.max_fov_deg),
+        ("distortion_ratio", None, th.max_distortion_ratio),
+        ("homography_ratio", None, th.max_homography_ratio),
+        ("median_parallax_deg", th.min_median_parallax_deg, None),
+        ("mean_reprojection_error", None, th.max_reprojection_error),
+        ("pair_consistency", th.min_pair_consistency, None),
+    ]
+    for name, lo, hi in rules:
+        v = values.get(name)
+        if v is None:
+            continue
+        if (lo is not None and v < lo) or (hi is not None and v > hi) or not np.isfinite(v):
+            return name, float(v)
+    return None

@@ -1,0 +1,95 @@
+"""Run pycolmap's incremental or global mapper on a database; the largest model wins.
+
+COLMAP's glog output goes to a file in the clip's artifact directory (``colmap.log``)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pycolmap
+
+from stages.base import StageError
+
+log = logging.getLogger(__name__)
+
+
+class MapperError(StageError):
+    """pycolmap raised while mapping."""
+
+
+@dataclass(frozen=True)
+class MapperParams:
+    """``kind``: "incremental" or "global"; ``refine_intrinsics``: BA refines focal length and distortion (the
+    principal point stays fixed unless ``refine_principal_point``); ``num_threads``; ``seed`` for RANSAC;
+    ``min_tri_angle`` of the incremental initial pair (degrees); ``max_runtime_s`` of one mapper run;
+    ``init_trials``: initial pairs the incremental mapper tries per model (COLMAP's 200 makes a failing clip
+    spin for minutes)."""
+
+    kind: str = "incremental"
+    refine_intrinsics: bool = True
+    refine_principal_point: bool = False
+    num_threads: int = 1
+    seed: int = 0
+    min_tri_angle: float = 16.0
+    max_runtime_s: float = 300.0
+    init_trials: int = 10
+
+
+@contextlib.contextmanager
+def colmap_log(path: Path) -> Iterator[None]:
+    """Redirect the process's stderr (where glog writes) into ``path`` while COLMAP runs."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with open(path, "ab") as f:
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def incremental_options(p: MapperParams) -> pycolmap.IncrementalPipelineOptions:
+    o = pycolmap.IncrementalPipelineOptions()
+    o.num_threads = p.num_threads
+    o.random_seed = p.seed
+    o.multiple_models = True
+    o.extract_colors = False
+    o.ba_refine_focal_length = p.refine_intrinsics
+    o.ba_refine_extra_params = p.refine_intrinsics
+    o.ba_refine_principal_point = p.refine_principal_point
+    o.mapper.init_min_tri_angle = p.min_tri_angle
+    o.max_runtime_seconds = int(p.max_runtime_s)
+    o.init_num_trials = p.init_trials
+    return o
+
+
+def global_options(p: MapperParams) -> pycolmap.GlobalPipelineOptions:
+    o = pycolmap.GlobalPipelineOptions()
+    o.num_threads = p.num_threads
+    o.random_seed = p.seed
+    o.multiple_models = True
+    return o
+
+
+def run_mapper(db: Path, image_dir: Path, p: MapperParams, log_path: Path) -> list[pycolmap.Reconstruction]:
+    """Models the mapper produced, largest (most registered images) first; empty if none."""
+    with tempfile.TemporaryDirectory(prefix="sfm-") as tmp, colmap_log(log_path):
+        try:
+            if p.kind == "global":
+                models = pycolmap.global_mapping(str(db), str(image_dir), tmp, global_options(p))
+            else:
+                models = pycolmap.incremental_mapping(str(db), str(image_dir), tmp, incremental_options(p))
+        except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
+            raise MapperError(f"{p.kind} mapper failed: {exc}") from exc
+    recs = list(models.values())
+    recs.sort(key=lambda r: r.num_reg_images(), reverse=True)
+    return recs

@@ -1,0 +1,59 @@
+"""Reconstruction from given cameras: poses + intrinsics from an initialiser, points triangulated from the
+database's verified matches, then (optionally) bundle adjustment from there."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from stages.sfm.init import Initialisation
+from stages.sfm.mapper import MapperError, MapperParams, colmap_log, incremental_options
+
+
+def reconstruct_from_poses(
+    init: Initialisation,
+    camera: pycolmap.Camera,
+    names: Sequence[str],
+    image_ids: Sequence[int],
+    db: Path,
+    image_dir: Path,
+    params: MapperParams,
+    refine: bool,
+    log_path: Path,
+) -> pycolmap.Reconstruction:
+    """Frames the initialiser knows, with its camera-from-world poses (OpenCV axes) and the clip's ``camera``
+    (database camera id 1); triangulated, then bundle-adjusted when ``refine`` (intrinsics too when
+    ``params.refine_intrinsics``)."""
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(
+        model=camera.model, width=camera.width, height=camera.height, params=np.asarray(camera.params), camera_id=1
+    )
+    rec.add_camera(cam)
+    rig = pycolmap.Rig(rig_id=1)
+    rig.add_ref_sensor(cam.sensor_id)
+    rec.add_rig(rig)
+    for q in np.nonzero(init.known)[0]:
+        iid = int(image_ids[q])
+        pose = init.cam_from_worlds[q]
+        frame = pycolmap.Frame(frame_id=iid, rig_id=1)
+        frame.add_data_id(pycolmap.data_t(cam.sensor_id, iid))
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(pose[:, :3]), pose[:, 3])
+        rec.add_frame(frame)
+        rec.add_image(pycolmap.Image(name=names[q], camera_id=1, image_id=iid, frame_id=iid))
+    opts = incremental_options(params)
+    with tempfile.TemporaryDirectory(prefix="sfm-posed-") as tmp, colmap_log(log_path):
+        try:
+            rec = pycolmap.triangulate_points(rec, str(db), str(image_dir), tmp, True, opts, False)
+            if refine:
+                ba = pycolmap.BundleAdjustmentOptions()
+                ba.refine_focal_length = params.refine_intrinsics
+                ba.refine_extra_params = params.refine_intrinsics
+                ba.refine_principal_point = False
+                pycolmap.bundle_adjustment(rec, ba)
+        except Exception as exc:
+            raise MapperError(f"triangulation from given poses failed: {exc}") from exc
+    return rec

@@ -1,0 +1,251 @@
+"""The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
+global mapper with one shared camera per clip, optional initialisation from an initialiser (reference scene;
+a feed-forward network later), heuristic checks, and the registered frames exported as a unified-layout scene.
+
+Artifacts: ``database.db``, ``sparse/`` (COLMAP binary model), ``colmap.log``, ``scene/`` (undistorted images,
+PINHOLE intrinsics with pixel centres at integers, camera-from-world poses in OpenCV axes, sources) and
+``checks.json``. A clip failing a check is a ``rejected`` row naming the check and its value.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+import pycolmap
+
+from manifests.schemas.sfm import SFM
+from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.matches.io import read_matches
+from stages.registry import register
+from stages.sfm import checks as chk
+from stages.sfm.database import build_database, make_camera, max_pair_inliers
+from stages.sfm.export import export_scene
+from stages.sfm.init import Initialisation, make_initialiser
+from stages.sfm.mapper import MapperParams, run_mapper
+from stages.sfm.posed import reconstruct_from_poses
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Config(StageConfig):
+    """Mapping, initialisation and the paper's heuristic checks."""
+
+    mapper: Literal["incremental", "global"] = "incremental"  #: pycolmap mapper
+    fallback_mapper: Literal["none", "incremental", "global"] = "global"  #: tried when the first registers too few
+    camera_model: Literal["SIMPLE_RADIAL", "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE"] = (
+        "SIMPLE_RADIAL"  #: estimated camera
+    )
+    focal_prior_factor: float = 1.2  #: initial focal length = factor * longer image side (no prior)
+    refine_principal_point: bool = False  #: principal point stays at the image centre unless true
+    init: Literal["auto", "essential", "feed-forward"] = (
+        "auto"  #: auto: initialiser when essential RANSAC or the mapper fails
+    )
+    initialiser: Literal["none", "reference"] = "none"  #: initialiser backend
+    reference_root: str | None = None  #: unified-layout scene root for the reference initialiser / intrinsics
+    intrinsics: Literal["estimate", "reference"] = "estimate"  #: reference: known intrinsics from reference_root
+    refine: bool = True  #: bundle-adjust initialiser poses (false keeps them, e.g. GT poses)
+    init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
+    min_pair_inliers: int = 15  #: COLMAP geometric verification minimum inliers
+    init_min_tri_angle: float = 8.0  #: incremental mapper: initial-pair triangulation angle, degrees
+    num_threads: int = 2  #: COLMAP threads
+    seed: int = 0  #: RANSAC / mapper seed
+    min_registered_ratio: float = 0.995  #: check: registered / frames
+    min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees
+    max_fov_deg: float = 120.0  #: check
+    max_distortion_ratio: float = 0.1  #: check: corner radial displacement / corner radius
+    max_homography_ratio: float = 0.95  #: check (before mapping): median H/F inlier ratio; ~1 = rotation only
+    min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
+    max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
+    min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
+    write_scene: bool = True  #: export the unified-layout scene of the registered frames
+
+    def __post_init__(self) -> None:
+        if self.intrinsics == "reference" and not self.reference_root:
+            raise ConfigError("sfm.intrinsics = 'reference' needs sfm.reference_root")
+        if self.init == "feed-forward" and self.initialiser == "none":
+            raise ConfigError("sfm.init = 'feed-forward' needs sfm.initialiser")
+
+    def thresholds(self) -> chk.Thresholds:
+        return chk.Thresholds(
+            self.min_registered_ratio,
+            self.min_fov_deg,
+            self.max_fov_deg,
+            self.max_distortion_ratio,
+            self.max_homography_ratio,
+            self.min_median_parallax_deg,
+            self.max_reprojection_error,
+            self.min_pair_consistency,
+        )
+
+
+#: Checks whose failure may be the mapper's fault (another mapper gets a try); the others describe the clip.
+_MAPPER_CHECKS = ("registered_ratio", "pair_consistency", "mean_reprojection_error", "distortion_ratio")
+
+
+@dataclass
+class _Attempt:
+    """One mapping attempt: the largest model (None = nothing usable), its check values and first failure."""
+
+    mapper: str
+    init: str
+    rec: pycolmap.Reconstruction | None
+    n_models: int
+    values: dict[str, float]
+    failure: tuple[str, float] | None
+
+    def rank(self) -> tuple[bool, float, float]:
+        return (
+            self.failure is None,
+            self.values.get("registered_ratio", 0.0),
+            self.values.get("pair_consistency", 0.0),
+        )
+
+
+@register
+class SfmStage(Stage):
+    name = "sfm"
+    version = 1
+    requires = ("matches",)
+    optional = ("masks",)
+    Config = Config
+    resources = Resources(cpus=2, memory_mb=4096)
+    schema = SFM
+
+    def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        cfg = self.config
+        out = ctx.artifact_dir
+        data = read_matches(ctx.upstream_dir("matches"))
+        ingest_dir = ctx.upstream_dir("ingest")
+        frames = json.loads((ingest_dir / "frames.json").read_text())
+        n = len(data.frames)
+        h_ratio = chk.homography_ratio(data.two_view)
+        if h_ratio > cfg.max_homography_ratio:
+            return StageResult.rejected(
+                f"check homography_ratio failed: {h_ratio:.4g}",
+                n_frames=n,
+                n_registered=0,
+                registered_ratio=0.0,
+                failed_check="homography_ratio",
+                failed_value=h_ratio,
+                homography_ratio=h_ratio,
+                checks=json.dumps({"homography_ratio": h_ratio}),
+            )
+        initialiser = make_initialiser(
+            cfg.initialiser if cfg.intrinsics != "reference" or cfg.initialiser != "none" else "reference",
+            cfg.reference_root,
+        )
+        init: Initialisation | None = None
+        if initialiser is not None and (cfg.intrinsics == "reference" or cfg.init == "feed-forward"):
+            init = initialiser.initialise(clip.source, frames)
+        k_known = (
+            init.intrinsics[int(np.argmax(init.known))] if init is not None and cfg.intrinsics == "reference" else None
+        )
+        camera = make_camera(data.width, data.height, k_known, cfg.camera_model, cfg.focal_prior_factor)
+        db = out / "database.db"
+        log_path = out / "colmap.log"
+        image_ids = build_database(db, data, camera, cfg.min_pair_inliers, log_path)
+        best_inliers = max_pair_inliers(db)
+        params = MapperParams(
+            cfg.mapper, k_known is None, cfg.refine_principal_point, cfg.num_threads, cfg.seed, cfg.init_min_tri_angle
+        )
+        t = time.perf_counter()
+        use_ff = cfg.init == "feed-forward" or (
+            cfg.init == "auto" and cfg.initialiser != "none" and best_inliers < cfg.init_min_inliers
+        )
+        frames_dir = ingest_dir / "frames"
+        best: _Attempt | None = None
+        if not use_ff:
+            best = self._attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data)
+            if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
+                # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
+                # second opinion from the other mapper; the better-ranked attempt is kept.
+                alt_params = replace(params, kind=cfg.fallback_mapper)
+                alt = self._attempt(
+                    cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path), n, image_ids, data
+                )
+                log.info(
+                    "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
+                )
+                best = max(best, alt, key=_Attempt.rank)
+            if cfg.init == "auto" and cfg.initialiser != "none" and best.failure is not None:
+                use_ff = True
+        if use_ff:
+            assert initialiser is not None
+            init = init or initialiser.initialise(clip.source, frames)
+            rec = reconstruct_from_poses(
+                init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
+            )
+            best = self._attempt("reference-poses", [rec], n, image_ids, data, f"feed-forward:{init.backend}")
+        assert best is not None
+        rec = best.rec
+        columns: dict[str, Any] = {
+            "mapper": best.mapper,
+            "init": best.init,
+            "n_frames": n,
+            "n_models": best.n_models,
+            "intrinsics_source": "reference" if k_known is not None else "estimated",
+            "mapper_seconds": time.perf_counter() - t,
+        }
+        if rec is None:
+            return StageResult.rejected(
+                "no reconstruction",
+                n_registered=0,
+                registered_ratio=0.0,
+                failed_check="registered_ratio",
+                failed_value=0.0,
+                **columns,
+            )
+        values = {**best.values, "homography_ratio": h_ratio}
+        columns.update(values)
+        columns["n_registered"] = rec.num_reg_images()
+        columns["n_points"] = rec.num_points3D()
+        columns["n_observations"] = rec.compute_num_observations()
+        columns["mean_track_length"] = rec.compute_mean_track_length()
+        columns["checks"] = json.dumps(values)
+        (out / "checks.json").write_text(json.dumps(values, indent=1))
+        (out / "sparse").mkdir()
+        rec.write_binary(str(out / "sparse"))
+        if cfg.write_scene:
+            meta = {"stage": "sfm", "mapper": best.mapper, "init": best.init, "checks": values}
+            export_scene(out / "scene", rec, data.frames, data.sources, image_ids, frames_dir, meta)
+        if best.failure is not None:
+            name, value = best.failure
+            return StageResult.rejected(
+                f"check {name} failed: {value:.4g}", failed_check=name, failed_value=value, **columns
+            )
+        return StageResult(columns=columns)
+
+    def _attempt(
+        self,
+        mapper: str,
+        models: list[pycolmap.Reconstruction],
+        n: int,
+        image_ids: list[int],
+        data: Any,
+        init: str = "essential",
+    ) -> _Attempt:
+        rec = models[0] if models and models[0].num_reg_images() >= 2 else None
+        if rec is None:
+            return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
+        values = self._measure(rec, n, image_ids, data)
+        return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
+
+    def _measure(self, rec: pycolmap.Reconstruction, n: int, image_ids: list[int], data: Any) -> dict[str, float]:
+        cam = next(iter(rec.cameras.values()))
+        consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches)
+        return {
+            "registered_ratio": rec.num_reg_images() / n,
+            "fov_deg": chk.fov_deg(cam),
+            "focal_px": float(np.mean([cam.focal_length_x, cam.focal_length_y])),
+            "distortion_ratio": chk.distortion_ratio(cam),
+            "median_parallax_deg": chk.median_parallax_deg(rec),
+            "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
+            "pair_consistency": consistency,
+        }

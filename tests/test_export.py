@@ -1,0 +1,372 @@
+"""The export stage on synthetic scenes with exact ground truth: layout round trip, an independent
+vggt-omega-format reader, WebDataset shards, the COLMAP model, ranking, naming and parallel writers."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import uuid
+from datetime import UTC, datetime
+from functools import cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import OpenEXR
+import pyarrow as pa
+import pycolmap
+import pytest
+import webdataset as wds
+
+from annotate.synth.clip import render_preset
+from manifests.schema import validate_row
+from manifests.schemas.export import EXPORT
+from stages.base import ClipInput, ConfigError, StageContext
+from stages.common.geometry import project, unproject_depth
+from stages.common.layout import Scene, read_scene, write_scene
+from stages.export.assemble import ExportInputError
+from stages.export.layout_export import base_scene_name
+from stages.export.ranking import covisibility, covisibility_ranking
+from stages.export.stage import Config, ExportStage
+
+KEEP = [1, 2, 3, 4, 5]  # sfm "registered" frames 1..5 of 6: exported names are renumbered 00000..00004
+K1 = -0.08  # SIMPLE_RADIAL distortion of the synthetic sfm model
+
+
+@cache
+def gt_clip(preset: str = "static-orbit"):
+    return render_preset(preset, seed=0, n_frames=6, size=(96, 72))
+
+
+def _sparse_model(clip, out: Path, k1: float) -> None:
+    """A COLMAP model of the GT cameras (names = ingest names, frames KEEP) whose points are unprojected
+    GT depth of frame 1 and whose observations are the exact projections, distorted by ``k1``."""
+    k = clip.intrinsics[0]
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(
+        model="SIMPLE_RADIAL", width=96, height=72, params=[k[0, 0], k[0, 2] + 0.5, k[1, 2] + 0.5, k1]
+    )
+    cam.camera_id = 1
+    rec.add_camera_with_trivial_rig(cam)
+    pts = unproject_depth(k, clip.cam_from_worlds[1], clip.depths[1].astype(np.float64))[::6, ::6].reshape(-1, 3)
+    pts = pts[np.isfinite(pts[:, 0])]
+    obs = {}
+    for i in KEEP:
+        uv, z = project(clip.intrinsics[i], clip.cam_from_worlds[i], pts)
+        inside = (z > 0) & np.all((uv > 0) & (uv < [95, 71]), axis=1)
+        norm = (uv - k[:2, 2]) / k[0, 0]
+        dist = norm * (1 + k1 * (norm**2).sum(1, keepdims=True))
+        obs[i] = (np.flatnonzero(inside), dist[inside] * k[0, 0] + k[:2, 2] + 0.5)
+    for i in KEEP:
+        image = pycolmap.Image(name=f"{i:05d}.png", keypoints=obs[i][1], camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(clip.cam_from_worlds[i]))
+    for p in range(len(pts)):
+        track = pycolmap.Track()
+        for i in KEEP:
+            hit = np.flatnonzero(obs[i][0] == p)
+            if hit.size:
+                track.add_element(i + 1, int(hit[0]))
+        if track.length() >= 2:
+            rec.add_point3D(pts[p], track)
+    out.mkdir(parents=True)
+    rec.write_binary(str(out))
+
+
+def build_upstream(root: Path, preset: str = "static-orbit", depth: bool = True, k1: float = K1) -> dict[str, Path]:
+    """Artifact dirs of sfm (+ mvs + consistency when ``depth``) for the GT clip, as the stages write them."""
+    clip = gt_clip(preset)
+    names = [f"{i:05d}.png" for i in KEEP]
+    base = dict(image_names=names, cam_from_worlds=clip.cam_from_worlds[KEEP], intrinsics=clip.intrinsics[KEEP])
+    dirs = {"sfm": root / "sfm"}
+    write_scene(dirs["sfm"] / "scene", Scene(**base, images=list(clip.images[KEEP]), sources=KEEP))
+    _sparse_model(clip, dirs["sfm"] / "sparse", k1)
+    if depth:
+        dirs["mvs"], dirs["consistency"] = root / "mvs", root / "consistency"
+        write_scene(dirs["mvs"] / "scene", Scene(**base, images=list(clip.images[KEEP]), depths=clip.depths[KEEP]))
+        valid = clip.valid_masks[KEEP]
+        zeroed = np.where(valid, clip.depths[KEEP], 0).astype(np.float32)
+        write_scene(dirs["consistency"] / "scene", Scene(**base, depths=zeroed, masks=valid, sources=KEEP))
+    return dirs
+
+
+def export_clip(tmp: Path, upstream: dict[str, Path], source: str, export_dir: Path, **cfg):
+    clip = ClipInput(clip_id=str(uuid.uuid5(uuid.NAMESPACE_URL, source)), source=source)
+    art = tmp / f"art-{uuid.uuid4().hex[:6]}"
+    art.mkdir()
+    stage = ExportStage(Config(export_dir=str(export_dir), **cfg))
+    return stage.process(clip, {}, StageContext(tmp, art, upstream))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    tmp = tmp_path_factory.mktemp("export")
+    result = export_clip(tmp, build_upstream(tmp / "up"), "/data/strecha_fountain_p11/images", tmp / "out")
+    return tmp / "out", result.columns
+
+
+def test_roundtrip_is_exact(exported: tuple[Path, dict]) -> None:
+    root, cols = exported
+    clip = gt_clip()
+    assert cols["scene_name"] == "strecha_fountain_p11" and cols["frames_written"] == 5
+    assert cols["has_depth"] and cols["has_masks"] and cols["has_sparse"] and cols["geometry_stage"] == "consistency"
+    sc = read_scene(root / "strecha_fountain_p11")
+    assert sc.image_names == [f"{i:05d}.png" for i in range(5)] and sc.sources == KEEP
+    assert np.array_equal(sc.cam_from_worlds, clip.cam_from_worlds[KEEP])
+    assert np.array_equal(sc.intrinsics, clip.intrinsics[KEEP])
+    assert np.array_equal(np.stack(sc.images), clip.images[KEEP])
+    valid = clip.valid_masks[KEEP]
+    assert np.array_equal(sc.masks, valid)
+    want = np.where(valid, clip.depths[KEEP], 0).astype(np.float32)
+    assert sc.depths.dtype == np.float32 and np.array_equal(sc.depths.view(np.uint32), want.view(np.uint32))
+    assert (root / "sequence_list.txt").read_text() == "strecha_fountain_p11\n"
+    assert sc.extra["upstream_frame_names"] == [f"{i:05d}.png" for i in KEEP]
+    row = {"schema_version": 1, "clip_id": "c", "stage": "export", "stage_version": 1, "config_hash": "h",
+           "source": "s", "status": "ok", "started_at": datetime.now(UTC), "seconds": 0.0, "host": "h", **cols}  # fmt: skip
+    validate_row(row, EXPORT)
+    assert pa.Table.from_pylist([row], schema=EXPORT).num_rows == 1
+
+
+def _independent_load(root: Path) -> list[dict]:
+    """A loader written from the vggt-omega layout description only (cv2 / numpy / json / OpenEXR)."""
+    out = []
+    for name in (root / "sequence_list.txt").read_text().split():
+        d = root / name
+        names = json.loads((d / "image_names.json").read_text())
+        images = np.stack([cv2.imread(str(d / "images" / n))[..., ::-1] for n in names])
+        depths = []
+        for n in names:
+            with OpenEXR.File(str(d / "depths" / n.replace(".png", ".exr")), separate_channels=True) as f:
+                depths.append(next(iter(f.channels().values())).pixels)
+        masks = np.stack([cv2.imread(str(d / "masks" / n), cv2.IMREAD_GRAYSCALE) for n in names]) != 0
+        out.append(dict(name=name, images=images, depths=np.stack(depths), masks=masks,
+                        cams=np.load(d / "cam_from_worlds.npy"), ks=np.load(d / "intrinsics.npy")))  # fmt: skip
+    return out
+
+
+def test_independent_reader_loads_the_layout(exported: tuple[Path, dict]) -> None:
+    root, _ = exported
+    clip = gt_clip()
+    (sc,) = _independent_load(root)
+    assert sc["images"].shape == (5, 72, 96, 3) and np.array_equal(sc["images"], clip.images[KEEP])
+    assert sc["depths"].dtype == np.float32 and sc["cams"].shape == (5, 3, 4) and sc["ks"].shape == (5, 3, 3)
+    valid = clip.valid_masks[KEEP]
+    assert np.array_equal(sc["masks"], valid) and np.all(sc["depths"][~valid] == 0)
+    assert np.array_equal(sc["depths"][valid], clip.depths[KEEP][valid])
+    # labels are self-consistent: frame 0's depth reprojected into frame 1 lands on frame 1's depth
+    pts = unproject_depth(sc["ks"][0], sc["cams"][0], sc["depths"][0].astype(np.float64)).reshape(-1, 3)
+    uv, z = project(sc["ks"][1], sc["cams"][1], pts[np.isfinite(pts[:, 0])])
+    px = np.round(uv).astype(int)
+    ok = (px[:, 0] >= 0) & (px[:, 0] < 96) & (px[:, 1] >= 0) & (px[:, 1] < 72) & (z > 0)
+    d1 = sc["depths"][1][px[ok, 1], px[ok, 0]]
+    rel = np.abs(z[ok][d1 > 0] - d1[d1 > 0]) / d1[d1 > 0]
+    assert np.median(rel) < 0.01  # measured 0.45 % at 96x72 (nearest pixel); inverted poses give 22 %
+
+
+def _exr(key: str, data: bytes):
+    if not key.endswith(".exr"):
+        return None
+    import io
+
+    with OpenEXR.File(io.BytesIO(data), separate_channels=True) as f:
+        return next(iter(f.channels().values())).pixels
+
+
+def test_shards_open_with_webdataset_and_agree(exported: tuple[Path, dict]) -> None:
+    root, cols = exported
+    assert cols["shard_paths"] == [str(root / "shards" / "strecha_fountain_p11-000000.tar")]
+    sc = read_scene(root / "strecha_fountain_p11")
+    ds = wds.WebDataset(cols["shard_paths"], shardshuffle=False).decode(_exr, "rgb8")
+    samples = list(ds)
+    assert [s["__key__"] for s in samples] == [f"strecha_fountain_p11/{i:05d}" for i in range(5)]
+    for i, s in enumerate(samples):
+        assert np.array_equal(s["png"], sc.images[i])
+        assert np.array_equal(s["depth.exr"].view(np.uint32), sc.depths[i].view(np.uint32))
+        assert np.array_equal(s["mask.png"][..., 0] > 127, sc.masks[i])
+        meta = s["json"]
+        assert meta["index"] == i and meta["source"] == KEEP[i] and meta["ranking"] == sc.ranking[i].tolist()
+        assert np.array_equal(np.array(meta["K"]), sc.intrinsics[i])
+        assert np.array_equal(np.array(meta["cam_from_world"]), sc.cam_from_worlds[i])
+
+
+def test_colmap_model_is_undistorted_pinhole(exported: tuple[Path, dict]) -> None:
+    root, _ = exported
+    sc = read_scene(root / "strecha_fountain_p11", load_images=False)
+    rec = pycolmap.Reconstruction(str(root / "strecha_fountain_p11" / "sparse"))
+    assert rec.num_cameras() == 1 and rec.num_reg_images() == 5 and rec.num_points3D() > 50
+    cam = rec.cameras[1]
+    k = sc.intrinsics[0]
+    assert cam.model.name == "PINHOLE" and (cam.width, cam.height) == (96, 72)
+    assert np.allclose(cam.params, [k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5], atol=0, rtol=1e-15)
+    for i, im in enumerate(sorted(rec.images.values(), key=lambda im: im.name)):
+        assert im.name == sc.image_names[i]
+        assert np.allclose(im.cam_from_world().matrix(), sc.cam_from_worlds[i], atol=1e-12)
+    # distorted observations, undistorted on export, reproject exactly under the PINHOLE cameras
+    assert rec.compute_mean_reprojection_error() < 1e-4
+    # ranking: row i starts with i and follows the covisibility counts of the exported model
+    tracks = [[e.image_id - 1 for e in p.track.elements] for p in rec.points3D.values()]
+    covis = covisibility(tracks, 5)
+    assert np.array_equal(sc.ranking, covisibility_ranking(covis)) and np.array_equal(sc.ranking[:, 0], np.arange(5))
+    for i in range(5):
+        assert np.all(np.diff(covis[i, sc.ranking[i, 1:]]) <= 0)
+
+
+def test_ranking_by_hand() -> None:
+    covis = covisibility([[0, 1], [0, 1], [1, 2], [0, 2, 2], [3]], 4)
+    assert covis.tolist() == [[3, 2, 1, 0], [2, 3, 1, 0], [1, 1, 2, 0], [0, 0, 0, 1]]
+    assert covisibility_ranking(covis).tolist() == [[0, 1, 2, 3], [1, 0, 2, 3], [2, 1, 0, 3], [3, 2, 1, 0]]
+    with pytest.raises(ValueError):
+        covisibility([[0, 4]], 4)
+
+
+def test_scene_names() -> None:
+    assert base_scene_name("/d/strecha_fountain_p11/images") == "strecha_fountain_p11"
+    assert base_scene_name("/d/kitti/seq_a/image_l") == "seq_a"
+    assert base_scene_name("/v/My Clip (2).mp4") == "My_Clip_2"
+    assert base_scene_name("/v/shards.mp4") == "shards_scene"
+
+
+def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
+    up_full, up_sfm = build_upstream(tmp_path / "a"), build_upstream(tmp_path / "b", "static-forward", depth=False)
+    out = tmp_path / "out"
+    a = export_clip(tmp_path, up_full, "/x/walk.mp4", out).columns
+    b = export_clip(tmp_path, up_sfm, "/y/walk.mp4", out, write_shards=False).columns
+    assert a["scene_name"] == "walk" and b["scene_name"].startswith("walk-") and len(b["scene_name"]) == 13
+    assert not b["has_depth"] and not b["has_masks"] and b["shard_paths"] == []
+    assert not (out / b["scene_name"] / "depths").exists() and (out / b["scene_name"] / "sparse").is_dir()
+    again = export_clip(tmp_path, up_full, "/x/walk.mp4", out).columns  # a rerun keeps its name, replaces files
+    assert again["scene_name"] == "walk"
+    assert (out / "sequence_list.txt").read_text().split() == sorted(["walk", b["scene_name"]])
+    assert not [p for p in out.iterdir() if p.name.startswith(".staging")]
+
+
+def test_shard_rollover_and_stale_shards(tmp_path: Path) -> None:
+    up = build_upstream(tmp_path / "up")
+    out = tmp_path / "out"
+    many = export_clip(tmp_path, up, "/v/s.mp4", out, shard_max_mb=0.02, shard_depth_format="npy").columns
+    assert len(many["shard_paths"]) >= 3  # ~20 kB per frame: a new shard after every frame or two
+    keys = [s["__key__"] for s in wds.WebDataset(many["shard_paths"], shardshuffle=False)]
+    assert keys == [f"s/{i:05d}" for i in range(5)]
+    sample = next(iter(wds.WebDataset(many["shard_paths"][:1], shardshuffle=False).decode()))
+    depth0 = read_scene(out / "s").depths[0]
+    assert sample["depth.npy"].dtype == np.float32 and np.array_equal(sample["depth.npy"], depth0)
+    one = export_clip(tmp_path, up, "/v/s.mp4", out).columns
+    assert len(one["shard_paths"]) == 1 and sorted(p.name for p in (out / "shards").iterdir()) == ["s-000000.tar"]
+
+
+def test_jpg_export_reads_back_through_the_trainer(tmp_path: Path) -> None:
+    from annotate.trainer.data import SceneSource
+
+    up = build_upstream(tmp_path / "up")
+    cols = export_clip(tmp_path, up, "/v/j.mp4", tmp_path / "out", image_format="jpg").columns
+    assert sorted(p.name for p in (tmp_path / "out" / "j" / "images").iterdir())[0] == "00000.jpg"
+    keys = set(next(iter(wds.WebDataset(cols["shard_paths"], shardshuffle=False))))
+    assert {"jpg", "depth.exr", "mask.png", "json"} <= keys and "png" not in keys
+    a, b = SceneSource(tmp_path / "out", "layout").load("j"), SceneSource(tmp_path / "out", "shards").load("j")
+    assert np.array_equal(a["images"], b["images"]) and np.array_equal(a["depths"], b["depths"])
+    err = np.abs(a["images"].astype(int) - gt_clip().images[KEEP]).mean()
+    assert err < 4.0  # JPEG quality 95 on 96x72 synthetic textures
+
+
+def test_bad_input_and_config(tmp_path: Path) -> None:
+    with pytest.raises(ExportInputError):
+        export_clip(tmp_path, {"sfm": tmp_path / "nothing"}, "/v/x.mp4", tmp_path / "out")
+    with pytest.raises(ConfigError):
+        Config.from_dict({"export_root": "x"})
+    with pytest.raises(ValueError):
+        Config(shard_max_mb=0)
+    rejected = export_clip(
+        tmp_path, build_upstream(tmp_path / "up", depth=False), "/v/x.mp4", tmp_path / "o", min_frames=6
+    )
+    assert rejected.status == "rejected" and "5 frame(s)" in rejected.reason
+
+
+def _worker(args: tuple[str, str, str]) -> str:
+    tmp, up_root, source = args
+    up = {"sfm": Path(up_root) / "sfm"}
+    return export_clip(Path(tmp), up, source, Path(tmp) / "out", write_sparse=False).columns["scene_name"]
+
+
+def test_parallel_exports_keep_the_sequence_list_consistent(tmp_path: Path) -> None:
+    build_upstream(tmp_path / "up", depth=False)
+    jobs = [(str(tmp_path), str(tmp_path / "up"), f"/v{i % 3}/clip{i // 3}.mp4") for i in range(6)]
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        names = pool.map(_worker, jobs)
+    assert len(set(names)) == 6  # clip0 x3 and clip1 x3: one plain name and two suffixed ones each
+    listed = (tmp_path / "out" / "sequence_list.txt").read_text().split()
+    assert listed == sorted(names)
+    assert len(list((tmp_path / "out" / "shards").glob("*.tar"))) == 6
+
+
+@pytest.mark.slow
+def test_whole_pipeline_exports_and_reruns_nothing(tmp_path: Path) -> None:
+    """ingest -> ... -> sfm -> export (hard requirements only) through the runner, on the real stages."""
+    from annotate.inputs import parse_list
+    from annotate.pipeline import configured_pipeline, load_run_config, make_executor, select
+    from annotate.runner.driver import Driver
+
+    clip = render_preset("static-orbit", seed=0, n_frames=16, size=(256, 192))
+    folder = tmp_path / "orbit_scene" / "images"
+    folder.mkdir(parents=True)
+    for i, im in enumerate(clip.images):
+        cv2.imwrite(str(folder / f"{i:05d}.png"), im[..., ::-1])
+    out = tmp_path / "exp"
+    pipe = configured_pipeline(load_run_config(None, [f"export.export_dir={json.dumps(str(out))}"]))
+    if "sfm" not in pipe:
+        pytest.skip("the sfm stage is not registered")
+
+    needed, stack = [], ["export"]  # export and its hard requirements only: optional stages stay out of it
+    while stack:
+        name = stack.pop()
+        if name not in needed:
+            needed.append(name)
+            stack.extend(type(pipe[name]).requires)
+    selected = select(",".join(needed), pipe)
+
+    def run() -> dict:
+        ex = make_executor("local", 0)
+        try:
+            return Driver(pipe, selected, tmp_path / "w", ex, progress=False).run(parse_list(folder)).as_dict()
+        finally:
+            ex.close()
+
+    first = run()
+    assert first["stages"]["export"] == {"ok": 1}, first
+    assert json.loads((out / "orbit_scene" / "export.json").read_text())["geometry_stage"] == "sfm"
+    sc = read_scene(out / "orbit_scene")
+    assert len(sc) == 16 and sc.ranking.shape == (16, 16) and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
+    rec = pycolmap.Reconstruction(str(out / "orbit_scene" / "sparse"))
+    assert rec.num_reg_images() == 16 and rec.cameras[1].model.name == "PINHOLE"
+    assert rec.compute_mean_reprojection_error() < 1.0
+    assert np.allclose(rec.cameras[1].params[2:], sc.intrinsics[0, :2, 2] + 0.5, atol=1e-12)
+    assert run()["tasks_run"] == 0
+
+
+def test_cli_export_dir_becomes_the_stage_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import argparse
+
+    from annotate.commands import run as run_cmd
+    from annotate.pipeline import configured_pipeline
+
+    parser = argparse.ArgumentParser()
+    run_cmd.add_parser(parser.add_subparsers())
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(config):
+        seen["config"] = config
+        raise Stop
+
+    monkeypatch.setattr(run_cmd, "configured_pipeline", capture)
+    args = parser.parse_args(["run", "v.txt", "-w", str(tmp_path / "w"), "--export-dir", str(tmp_path / "123")])
+    with pytest.raises(Stop):
+        args.func(args)
+    want = str((tmp_path / "123").resolve())
+    assert seen["config"].stages["export"] == {"export_dir": want}
+    assert configured_pipeline(seen["config"])["export"].config.export_dir == want
+    args = parser.parse_args(["run", "v.txt"])  # no option: the stage default (<workdir>/export), same config hash
+    with pytest.raises(Stop):
+        args.func(args)
+    assert "export" not in seen["config"].stages
+    assert ExportStage().export_root(tmp_path) == (tmp_path / "export").resolve()

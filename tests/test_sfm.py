@@ -1,0 +1,258 @@
+"""The sfm stage: database import + mapping on pycolmap-synthesised data (BA correctness), the checks'
+definitions, the reference initialiser and known intrinsics, scene export conventions, and the stage through the
+runner on synthetic clips (accuracy, rotation-only rejected, wrong reconstructions rejected)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+
+from stages.common.geometry import relative_pose, rotation_angle_deg, scale_intrinsics
+from stages.common.layout import Scene, read_scene, write_scene
+from stages.common.source_match import match_source_keys
+from stages.matches.io import MatchesData
+from stages.sfm import checks
+from stages.sfm.database import build_database, make_camera
+from stages.sfm.export import pinhole_ours
+from stages.sfm.init import InitialiserError, ReferenceInitialiser, find_reference_scene
+from stages.sfm.mapper import MapperParams, run_mapper
+
+
+def _synthetic(n_frames: int = 8, n_points: int = 400, noise_px: float = 0.0, seed: int = 0):
+    """A pycolmap-synthesised reconstruction and the same correspondences as our matches artifact."""
+    pycolmap.set_random_seed(seed)
+    o = pycolmap.SyntheticDatasetOptions()
+    o.num_rigs = 1
+    o.num_cameras_per_rig = 1
+    o.num_frames_per_rig = n_frames
+    o.num_points3D = n_points
+    o.camera_width, o.camera_height = 640, 480
+    o.camera_params = [500.0, 320.0, 240.0, 0.02]
+    o.num_points2D_without_point3D = 0
+    gt = pycolmap.synthesize_dataset(o)
+    rng = np.random.default_rng(seed)
+    ids = sorted(gt.images)
+    keypoints, owner = [], []
+    for iid in ids:
+        im = gt.images[iid]
+        xy = np.array([p.xy for p in im.points2D], np.float32)
+        keypoints.append(xy + rng.normal(scale=noise_px, size=xy.shape).astype(np.float32))
+        owner.append(np.array([p.point3D_id if p.has_point3D() else -1 for p in im.points2D]))
+    matches = {}
+    for a in range(len(ids)):
+        for b in range(a + 1, len(ids)):
+            common, ia, ib = np.intersect1d(owner[a], owner[b], return_indices=True)
+            keep = common >= 0
+            matches[(a, b)] = np.stack([ia[keep], ib[keep]], 1)
+    names = [gt.images[i].name for i in ids]
+    data = MatchesData(names, list(range(len(ids))), 640, 480, keypoints, matches, [], True)
+    return gt, ids, data
+
+
+def _max_relative_rotation_error(rec, rec_ids, gt, gt_ids) -> float:
+    errs = []
+    for a in range(len(gt_ids)):
+        for b in range(a + 1, len(gt_ids)):
+            p = relative_pose(
+                checks.cam_from_world(rec.images[rec_ids[a]]), checks.cam_from_world(rec.images[rec_ids[b]])
+            )
+            g = relative_pose(checks.cam_from_world(gt.images[gt_ids[a]]), checks.cam_from_world(gt.images[gt_ids[b]]))
+            errs.append(float(rotation_angle_deg(p[:, :3] @ g[:, :3].T)))
+    return max(errs)
+
+
+@pytest.mark.parametrize(("noise", "max_err_deg"), [(0.0, 1e-3), (0.5, 0.2)])
+def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, max_err_deg):
+    gt, gt_ids, data = _synthetic(noise_px=noise)
+    camera = make_camera(640, 480)
+    ids = build_database(tmp_path / "db.db", data, camera)
+    recs = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log")
+    rec = recs[0]
+    assert rec.num_reg_images() == len(gt_ids)
+    assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < max_err_deg
+    cam = next(iter(rec.cameras.values()))
+    assert cam.focal_length == pytest.approx(500.0, rel=0.01 if noise else 1e-4)
+    assert cam.params[3] == pytest.approx(0.02, abs=0.01 if noise else 1e-4)
+    assert rec.compute_mean_reprojection_error() < (0.9 if noise else 1e-3)
+    assert (tmp_path / "colmap.log").stat().st_size > 0
+
+
+def test_fov_and_distortion_ratio_match_their_definitions():
+    cam = pycolmap.Camera(model="PINHOLE", width=1000, height=500, params=[500, 500, 500, 250])
+    assert checks.fov_deg(cam) == pytest.approx(90.0, abs=1e-9)
+    assert checks.distortion_ratio(cam) == pytest.approx(0.0, abs=1e-9)
+    k, f = 0.05, 400.0
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[f, 320, 240, k])
+    rho_d = np.hypot(320, 240) / f  # the corner, normalised; rho_d = rho_u (1 + k rho_u^2)
+    roots = np.roots([k, 0, 1, -rho_d])
+    rho_u = float(min(r.real for r in roots if abs(r.imag) < 1e-9 and r.real > 0))
+    assert checks.distortion_ratio(cam) == pytest.approx(abs(rho_d - rho_u) / rho_d, rel=1e-4)
+
+
+def test_first_failure_names_the_check_and_value():
+    th = checks.Thresholds()
+    good = {
+        "registered_ratio": 1.0,
+        "fov_deg": 60.0,
+        "distortion_ratio": 0.01,
+        "median_parallax_deg": 5.0,
+        "mean_reprojection_error": 0.5,
+        "pair_consistency": 0.95,
+    }
+    assert checks.first_failure(good, th) is None
+    assert checks.first_failure({**good, "registered_ratio": 0.99}, th) == ("registered_ratio", 0.99)
+    assert checks.first_failure({**good, "fov_deg": 125.0}, th) == ("fov_deg", 125.0)
+    assert checks.first_failure({**good, "distortion_ratio": 0.2}, th) == ("distortion_ratio", 0.2)
+    assert checks.first_failure({**good, "median_parallax_deg": 0.3}, th) == ("median_parallax_deg", 0.3)
+
+
+def test_source_keys_match_by_stem_value_or_position():
+    assert match_source_keys(["0001.jpg", "0003.png", "x.png"], ["0001.png", "0002.png", "0003.png"]).tolist() == [
+        0,
+        2,
+        -1,
+    ]
+    assert match_source_keys([4, 9], [0, 4, 8]).tolist() == [1, -1]
+    assert match_source_keys([1, 2], ["a.png", "b.png", "c.png"]).tolist() == [1, 2]
+
+
+def _ref_scene(root: Path, name: str) -> Scene:
+    rng = np.random.default_rng(0)
+    n = 4
+    poses = np.tile(np.eye(4)[:3], (n, 1, 1))
+    poses[:, :, 3] = rng.normal(size=(n, 3))
+    k = np.array([[800.0, 0, 399.5], [0, 800, 299.5], [0, 0, 1]])
+    scene = Scene(
+        [f"{i:04d}.png" for i in range(n)], poses, np.tile(k, (n, 1, 1)), sources=[f"{i:04d}.jpg" for i in range(n)]
+    )
+    write_scene(root / name, scene)
+    return scene
+
+
+def test_reference_initialiser_matches_frames_and_scales_intrinsics(tmp_path):
+    ref = _ref_scene(tmp_path, "fountain")
+    frames = [
+        {
+            "name": f"{q:05d}.png",
+            "source": f"{s:04d}.png",
+            "width": 400,
+            "height": 300,
+            "scale": 0.5,
+            "source_width": 800,
+            "source_height": 600,
+        }
+        for q, s in enumerate([2, 0, 7])
+    ]
+    init = ReferenceInitialiser(tmp_path).initialise("/data/fountain/images", frames)
+    assert init.known.tolist() == [True, True, False]
+    assert np.allclose(init.cam_from_worlds[0], ref.cam_from_worlds[2])
+    assert np.allclose(init.intrinsics[1], scale_intrinsics(ref.intrinsics[0], 0.5))
+    assert init.intrinsics[1][0, 2] == pytest.approx((399.5 + 0.5) * 0.5 - 0.5)
+    assert find_reference_scene(tmp_path / "fountain", "anything") == tmp_path / "fountain"
+    with pytest.raises(InitialiserError, match="no reference scene"):
+        ReferenceInitialiser(tmp_path).initialise("/data/other/clip.mp4", frames)
+
+
+def test_export_intrinsics_use_integer_pixel_centres():
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[500, 320, 240, 0.0])
+    k = pinhole_ours(cam)
+    assert k[0, 2] == 319.5 and k[1, 2] == 239.5 and k[0, 0] == 500
+    known = np.array([[600.0, 0, 300.0], [0, 610, 200], [0, 0, 1]])
+    c = make_camera(640, 480, known)
+    assert c.model.name == "PINHOLE" and np.allclose(c.params, [600, 610, 300.5, 200.5])
+
+
+# ---- the stage through the runner ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    from annotate.synth.writer import synth_clip
+
+    root = tmp_path_factory.mktemp("synth")
+    for name, n in (("static-wide", None), ("rotation-only", 12), ("static-orbit", 16)):
+        synth_clip(root, name, seed=0, n_frames=n)
+    return root
+
+
+def _run(workdir: Path, source: Path, configs: dict | None = None):
+    from test_matches import run_stages
+
+    _, rows = run_stages(workdir, [source], "ingest,matches,sfm", configs)
+    return rows
+
+
+def _eval(workdir: Path, row: dict, gt_dir: Path):
+    from annotate.evaluation import evaluate_scene
+
+    art = workdir / row["artifact_dir"]
+    frames = json.loads(next((workdir / "clips").glob("*/ingest-*/frames.json")).read_text())
+    pred = read_scene(art / "scene", load_images=False)
+    gt = read_scene(gt_dir, load_images=False, load_depths=False)
+    return evaluate_scene(pred, gt, universe=[f["source"] for f in frames]), pred
+
+
+def test_stage_reconstructs_an_orbit_accurately(synth, tmp_path):
+    w = tmp_path / "w"
+    rows = _run(w, synth / "videos" / "static-orbit.mp4")
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["registered_ratio"] == 1.0 and row["init"] == "essential"
+    assert 30 < row["fov_deg"] < 120 and row["distortion_ratio"] < 0.1 and row["pair_consistency"] >= 0.8
+    m, pred = _eval(w, row, synth / "gt" / "static-orbit")
+    assert m.auc3 >= 80 and m.auc30 >= 95
+    assert pred.image_names == [f"{k:05d}.png" for k in range(16)] and pred.sources == list(range(16))
+    gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
+    assert pred.intrinsics[0][0, 0] == pytest.approx(gt_k[0, 0], rel=0.03)
+    assert pred.intrinsics[0][0, 2] == pytest.approx(gt_k[0, 2], abs=1e-6)  # principal point fixed at the centre
+    assert (w / row["artifact_dir"] / "sparse" / "images.bin").is_file()
+    assert (w / row["artifact_dir"] / "colmap.log").stat().st_size > 0
+
+
+def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
+    """static-wide (8 views over 160 deg, repeated textures) gives many matches that are consistent with a wrong
+    epipolar geometry; both pycolmap mappers produce wrong models from them. Whatever comes out, the stage may
+    accept it only if its poses are right."""
+    w = tmp_path / "w"
+    rows = _run(w, synth / "videos" / "static-wide.mp4")
+    (row,) = rows["sfm"]
+    assert row["status"] in ("ok", "rejected"), row["error"]
+    if row["status"] == "ok":
+        m, _ = _eval(w, row, synth / "gt" / "static-wide")
+        assert m.auc30 >= 90
+    else:
+        assert row["failed_check"] in ("registered_ratio", "pair_consistency", "mean_reprojection_error")
+
+
+def test_rotation_only_clip_is_rejected_by_a_check(synth, tmp_path):
+    rows = _run(tmp_path / "w", synth / "videos" / "rotation-only.mp4")
+    (row,) = rows["sfm"]
+    assert row["status"] == "rejected"
+    assert row["failed_check"] == "homography_ratio" and row["failed_value"] > 0.95
+    assert row["reason"].startswith("check homography_ratio failed")
+
+
+def test_reference_intrinsics_and_poses_without_refinement_reproduce_the_reference(synth, tmp_path):
+    w = tmp_path / "w"
+    cfg = {
+        "sfm": {
+            "initialiser": "reference",
+            "reference_root": str(synth / "gt"),
+            "init": "feed-forward",
+            "intrinsics": "reference",
+            "refine": False,
+        }
+    }
+    rows = _run(w, synth / "videos" / "static-orbit.mp4", cfg)
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["init"] == "feed-forward:reference" and row["intrinsics_source"] == "reference"
+    m, pred = _eval(w, row, synth / "gt" / "static-orbit")
+    assert m.auc3 == pytest.approx(100.0) and m.registered_fraction == 1.0
+    gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
+    assert np.allclose(pred.intrinsics[0], gt_k, atol=1e-6)
+    assert row["mean_reprojection_error"] < 1.0

@@ -1,0 +1,160 @@
+"""ingest -> matches -> sfm on the real shared cases and the synthetic acceptance presets, scored with the
+evaluation protocol (camera AUC over all frame pairs of the sampled frames). Slow: a few minutes in all.
+
+A ``masks`` stage is needed for dynamic-people; until the real one exists (stages/masks/stage.py), this module
+registers a stand-in named "masks" that copies GT dynamic masks (``gt_root/<clip stem>/dynamic_masks``)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from stages.base import Stage, StageConfig, StageResult
+from stages.registry import register
+
+REAL_MASKS = importlib.util.find_spec("stages.masks.stage") is not None
+
+if not REAL_MASKS:
+    from manifests.schema import register_schema
+
+    GT_MASKS = register_schema("masks", [pa.field("masked_fraction", pa.float64()), pa.field("backend", pa.string())])
+
+    @dataclass(frozen=True)
+    class GtMasksConfig(StageConfig):
+        backend: str = "gt"  #: only "gt": copy GT dynamic masks
+        gt_root: str = ""  #: root holding <clip stem>/dynamic_masks/NNNNN.png
+
+    @register
+    class GtMasksStage(Stage):
+        name = "masks"
+        requires = ("ingest",)
+        Config = GtMasksConfig
+        schema = GT_MASKS
+
+        def process(self, clip, upstream, ctx):
+            src = Path(self.config.gt_root) / Path(clip.source).stem / "dynamic_masks"
+            frames = json.loads((ctx.upstream_dir("ingest") / "frames.json").read_text())
+            (ctx.artifact_dir / "masks").mkdir()
+            fr = []
+            for f in frames:
+                m = cv2.imread(str(src / f"{int(f['source']):05d}.png"), cv2.IMREAD_GRAYSCALE)
+                cv2.imwrite(str(ctx.artifact_dir / "masks" / f["name"]), m)
+                fr.append(float((m > 127).mean()))
+            return StageResult(columns={"masked_fraction": float(np.mean(fr)), "backend": "gt"})
+
+
+def run_case(workdir: Path, source: Path, configs: dict, stages: str = "ingest,matches,sfm"):
+    from annotate.inputs import parse_list
+    from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+    from annotate.runner.driver import Driver
+    from manifests.parquet_io import read_latest
+
+    lst = workdir.parent / f"{workdir.name}.txt"
+    lst.write_text(f"{source}\n")
+    plugins = () if REAL_MASKS else (__name__,)
+    pipeline = configured_pipeline(RunConfig(stages=configs, plugins=plugins))
+    Driver(pipeline, select(stages, pipeline), workdir, make_executor("local", 0)).run(parse_list(lst))
+    return {s: read_latest(workdir, s).to_pylist() for s in stages.split(",")}
+
+
+def score(workdir: Path, row: dict, gt):
+    from annotate.evaluation import evaluate_scene
+    from stages.common.layout import read_scene
+
+    frames = json.loads(next((workdir / "clips").glob("*/ingest-*/frames.json")).read_text())
+    pred = read_scene(workdir / row["artifact_dir"] / "scene", load_images=False)
+    return evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
+
+
+# case -> (image folder, extra configs, min AUC@3, min AUC@30)
+REAL = {
+    "strecha_fountain_p11": ("images", {}, 60.0, 95.0),
+    # its lens has a 24 deg field of view: the paper's [30, 120] deg check would reject it by design
+    "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}, 60.0, 95.0),
+    "kitti_odometry_seq_a": ("image_l", {}, 60.0, 95.0),
+    "instant_ngp_fox": ("images", {}, None, 95.0),  # a COLMAP reference, not GT
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(REAL))
+def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case):
+    from annotate.gt import ReaderOptions, read_gt
+
+    folder, configs, min3, min30 = REAL[case]
+    rows = run_case(tmp_path / "w", shared_data / case / folder, configs)
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["registered_ratio"] == 1.0
+    m = score(tmp_path / "w", row, read_gt(shared_data / case, options=ReaderOptions(load_images=False)))
+    assert m.auc30 >= min30
+    if min3 is not None:
+        assert m.auc3 >= min3
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    from annotate.synth.writer import synth_clip
+
+    root = tmp_path_factory.mktemp("synth")
+    for name in ("static-forward", "dynamic-people", "repetitive"):
+        synth_clip(root, name, seed=0)
+    return root
+
+
+@pytest.mark.slow
+def test_forward_motion_is_registered_accurately(synth, tmp_path):
+    from stages.common.layout import read_scene
+
+    rows = run_case(tmp_path / "w", synth / "videos" / "static-forward.mp4", {})
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    m = score(tmp_path / "w", row, read_scene(synth / "gt" / "static-forward", load_images=False, load_depths=False))
+    assert m.auc3 >= 80
+
+
+@pytest.mark.slow
+def test_dynamic_people_with_gt_masks(synth, tmp_path):
+    from stages.common.layout import read_scene
+
+    masks_cfg = {"backend": "gt", "gt_root": str(synth / "gt")}
+    rows = run_case(
+        tmp_path / "w", synth / "videos" / "dynamic-people.mp4", {"masks": masks_cfg}, "ingest,masks,matches,sfm"
+    )
+    (mrow,) = rows["matches"]
+    assert mrow["masked"]
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    m = score(tmp_path / "w", row, read_scene(synth / "gt" / "dynamic-people", load_images=False, load_depths=False))
+    assert m.auc3 >= 80
+
+
+@pytest.mark.slow
+def test_shuffled_repetitive_clip_is_not_accepted_with_wrong_poses(synth, tmp_path):
+    """Frames of the repetitive preset in a shuffled order, given as an ordered folder: the model that comes out
+    must be rejected by a check unless its poses are right."""
+    from stages.common.layout import read_scene
+
+    folder = tmp_path / "repetitive"
+    folder.mkdir()
+    src = sorted((synth / "frames" / "repetitive").glob("*.png"))
+    order = np.random.default_rng(0).permutation(len(src))
+    for k, i in enumerate(order):
+        shutil.copy(src[i], folder / f"{k:05d}.png")
+    rows = run_case(tmp_path / "w", folder, {"matches": {"order": "temporal"}})
+    (row,) = rows["sfm"]
+    if row["status"] == "ok":
+        gt = read_scene(synth / "gt" / "repetitive", load_images=False, load_depths=False)
+        gt.sources = [f"{int(order.tolist().index(s)):05d}.png" for s in gt.sources]
+        m = score(tmp_path / "w", row, gt)
+        assert m.auc30 >= 90
+    else:
+        assert row["failed_check"] is not None or row["status"] == "rejected"
