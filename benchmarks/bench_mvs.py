@@ -63,6 +63,13 @@ def speed(args: argparse.Namespace) -> None:
         rng = depth_ranges_cameras(clip.cam_from_worlds, src, vo)
         keep = set(range(4, 4 + args.frames))
         src = [s if i in keep else [] for i, s in enumerate(src)]
+        if cfg.compile:  # compile outside the timing (one graph per image size and pass kind)
+            warm = [s if i == 4 else [] for i, s in enumerate(src)]
+            t0 = time.perf_counter()
+            run_patchmatch(
+                list(clip.images), clip.intrinsics, clip.cam_from_worlds, warm, rng, None, cfg.patchmatch_options("cpu")
+            )
+            print(f"{size:>9s} warm-up incl. compiling: {time.perf_counter() - t0:.1f} s")
         t0, c0 = time.perf_counter(), time.process_time()
         run_patchmatch(
             list(clip.images), clip.intrinsics, clip.cam_from_worlds, src, rng, None, cfg.patchmatch_options("cpu")

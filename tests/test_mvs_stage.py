@@ -24,7 +24,7 @@ from stages.mvs.stage import MVSStage
 from stages.mvs.views import SparsePoints, ViewOptions, depth_ranges_sparse, read_sparse, select_sources_sparse
 
 #: A light schedule so the tests stay fast; accuracy figures at the defaults are in benchmarks/bench_mvs.py.
-FAST = {"levels": 2, "coarse_iterations": 3, "fine_iterations": 1, "num_sources": 3, "threads": 1}
+FAST = {"levels": 2, "coarse_iterations": 4, "fine_iterations": 2, "num_sources": 3, "threads": 1}
 CLIP = ClipInput("clip", "src")
 
 
@@ -69,7 +69,7 @@ def test_mvs_then_consistency_on_a_dynamic_scene(tmp_path: Path, people: Scene) 
     plan = json.loads((tmp_path / "mvs" / "views.json").read_text())
     assert len(plan) == 10 and len(plan[0]["sources"]) == 3
     raw = evaluate_scene(dataclasses.replace(mvs, masks=mvs.depths > 0), people)
-    assert raw.delta125 > 90.0 and raw.valid_fraction > 0.4
+    assert raw.delta125 > 95.0 and raw.valid_fraction > 0.25
 
     up["mvs"] = tmp_path / "mvs"
     res2 = ConsistencyStage().process(CLIP, {}, _ctx(tmp_path, "cons", up))

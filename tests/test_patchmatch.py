@@ -176,10 +176,12 @@ def test_masked_pixels_get_no_depth() -> None:
         sources,
         depth_ranges_cameras(cams, sources, vo),
         masks,
-        PatchMatchOptions(levels=1, geom_passes=0),
+        PatchMatchOptions(levels=1, fine_iterations=4, geom_passes=0),
     )
     assert not res.depths[0][masks[0]].any()
-    assert (res.depths[0][~masks[0]] > 0).mean() > 0.5
+    inner = np.zeros((H, W), dtype=bool)
+    inner.reshape(-1)[_interior().numpy()] = True
+    assert (res.depths[0][inner & ~masks[0]] > 0).mean() > 0.8
 
 
 def test_camera_view_selection_prefers_overlapping_baselines() -> None:

@@ -1,12 +1,17 @@
 """The ``motion`` mask backend: pixels whose flow the camera motion does not explain, plus people.
 
-For frame i and each neighbour j in {i-1, i+1}: DIS flow i -> j, the pair's dominant geometry
-(:func:`stages.prefilter.heuristic.flow.fit_geometry`: identity, homography or fundamental matrix),
-and the residual of every pixel (pixels). A pixel moves in that pair when its residual exceeds
-``residual_px + residual_rel * |median flow|`` (flow error grows with motion). A pixel is moving in
-frame i when it moves in every neighbour pair (two independent witnesses, so flow errors at one
-occlusion boundary do not pass), then cleaned (:mod:`.cleanup`). Optionally OpenCV's HOG people
-detector adds boxes of people, moving or not (they are movable).
+For frame i and each neighbour j in {i - gap, i + gap} (``gap`` chosen so the background moves about
+``target_px``; the widest gap for a still camera): DIS flow i -> j, the pair's dominant geometry
+(:func:`stages.prefilter.heuristic.flow.fit_geometry`: identity, homography, or an essential matrix
+under a guessed pinhole), and the residual of every pixel (pixels). A pixel moves in that pair when its
+residual exceeds ``residual_px + residual_rel * |median flow|`` and its flow passes the forward-backward
+check (occlusions and flow failures are not motion). It is moving in frame i when it moves in both
+pairs, then cleaned (:mod:`.cleanup`). Optionally OpenCV's HOG people detector adds boxes of people,
+moving or not (they are movable).
+
+Blind spot: an object moving along the epipolar lines of the camera's translation (e.g. walking
+parallel to a sideways-moving camera) is indistinguishable from a static point at another depth over
+two views; such movers are missed (see the ``grounding_dino`` backend for an appearance-based mask).
 """
 
 from __future__ import annotations

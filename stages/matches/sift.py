@@ -26,7 +26,7 @@ def detect(
     gray: np.ndarray,
     max_keypoints: int,
     mask: np.ndarray | None = None,
-    contrast: float = 0.04,
+    contrast: float = 0.02,
     upscale_below: int = 0,
 ) -> SiftFeatures:
     """SIFT on an (H, W) uint8 image; keypoints inside the movable-object ``mask`` (H, W) bool are dropped.

@@ -48,7 +48,7 @@ class Config(StageConfig):
     order: Literal["auto", "temporal", "unordered"] = "auto"  #: auto: videos and folders > exhaustive_max are temporal
     max_keypoints: int = 2048  #: SIFT / learned keypoints per frame
     sift_ratio: float = 0.85  #: Lowe ratio on RootSIFT distances
-    sift_contrast: float = 0.04  #: OpenCV SIFT contrastThreshold (lower finds more, but more repeated-texture points)
+    sift_contrast: float = 0.02  #: OpenCV SIFT contrastThreshold (lower finds more, but more repeated-texture points)
     sift_upscale_below: int = 0  #: frames with a longer side below this are upsampled 2x for SIFT (0 = never)
     window: int = 8  #: ordered frames: match each frame with the next `window` frames
     exhaustive_max: int = 30  #: image folders of at most this many frames: unordered, all pairs matched

@@ -12,9 +12,10 @@ Everything is vectorised over pixels; it runs on CPU or CUDA.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -51,7 +52,8 @@ class PatchMatchOptions:
     geom_iterations: int = 1  #: sweeps per geometric pass
     top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
-    chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory)
+    chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
+    compile: bool = False  #: torch.compile the cost (about 2x faster per pixel; a minute of compiling first)
     seed: int = 0  #: random seed (results are deterministic per device)
     device: str = "cpu"  #: torch device
 
@@ -131,11 +133,18 @@ class _Frame:
         out = torch.empty_like(depth)
         step = self.opts.chunk_pixels
         k = self.opts.top_k
-        for s in range(0, depth.shape[0], step):
-            sl = slice(s, s + step)
-            sub = RefPatches(patches.pix[sl], patches.xy[sl], patches.w[sl], patches.wa[sl], patches.var[sl])
-            c = view_costs(sub, depth[sl], normal[sl], self.views, self.offsets, self.opts.cost, self.geometric)
-            out[sl] = aggregate(c, k)
+        fn = _compiled_view_costs() if self.opts.compile else view_costs
+        m = depth.shape[0]
+        for s in range(0, m, step):
+            idx = (
+                torch.arange(s, s + step, device=depth.device).clamp_max(m - 1)
+                if self.opts.compile
+                else slice(s, s + step)
+            )
+            sub = RefPatches(patches.pix[idx], patches.xy[idx], patches.w[idx], patches.wa[idx], patches.var[idx])
+            c = fn(sub, depth[idx], normal[idx], self.views, self.offsets, self.opts.cost, self.geometric)
+            n_out = min(step, m - s)
+            out[s : s + n_out] = aggregate(c, k)[:n_out]
         return out
 
     def full_cost(self, depth: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
@@ -168,6 +177,13 @@ class _Frame:
             opts,
             gen,
         )
+
+
+@functools.cache
+def _compiled_view_costs() -> Callable[..., torch.Tensor]:
+    # Inductor fuses the per-sample elementwise chain (about 2x on CPU); chunks are padded to one size so
+    # each (sources, geometric) combination compiles once per process (and is cached on disk across runs).
+    return torch.compile(view_costs, dynamic=False)
 
 
 def _upsample(
