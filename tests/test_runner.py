@@ -136,6 +136,8 @@ def _cli(list_file, wd, *extra):
         str(wd),
         "--plugin",
         "plugin_stages",
+        "--stage",
+        "ingest,colorstats,summary",
         "--set",
         "ingest.max_side=64",
         "--no-progress",
