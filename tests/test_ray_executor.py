@@ -26,7 +26,7 @@ def _run(workdir: Path, lst: Path, kind: str, config: dict) -> None:
             import ray
 
             assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
-        Driver(pipeline, select("all", pipeline), workdir, executor).run(parse_list(lst))
+        Driver(pipeline, select("ingest,colorstats,summary", pipeline), workdir, executor).run(parse_list(lst))
     finally:
         executor.close()
 

@@ -51,7 +51,7 @@ class Config(StageConfig):
 
     backend: Literal["patchmatch", "colmap"] = "patchmatch"  #: MVS implementation
     device: str = "auto"  #: patchmatch torch device: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
-    threads: int = 0  #: torch CPU threads (0 = the stage's cpus resource)
+    threads: int = 1  #: torch CPU threads (0 = the stage's cpus resource); 1 was fastest on 2 shared cores
     num_sources: int = 4  #: source views per frame
     levels: int = 2  #: pyramid levels (1 = full resolution only)
     coarse_iterations: int = 4  #: red-black sweeps per coarse level
@@ -168,7 +168,7 @@ class MVSStage(Stage):
     requires = ("sfm",)
     optional = ("masks",)
     Config = Config
-    resources = Resources(cpus=2, gpus=0, memory_mb=4096)
+    resources = Resources(cpus=1, gpus=0, memory_mb=4096)
     schema = MVS
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
