@@ -19,10 +19,11 @@ $(STAMP): pyproject.toml scripts/install.sh
 
 install: $(STAMP) ## create .venv and install everything (idempotent; says what it does)
 
-run: $(STAMP) ## render the built-in synthetic suite and annotate it (the main job on sample data)
+run: $(STAMP) ## render the built-in synthetic suite, annotate it with every stage, evaluate against its GT
 	@test -f $(SAMPLE)/videos.txt || $(BIN)/annotate synth $(SAMPLE) --suite
-	$(BIN)/annotate run --stage all $(SAMPLE)/videos.txt --workdir $(SAMPLE)/work
+	$(BIN)/annotate run --stage all $(SAMPLE)/videos.txt --workdir $(SAMPLE)/work --config configs/sample.toml
 	$(BIN)/annotate status $(SAMPLE)/work
+	$(BIN)/annotate eval --workdir $(SAMPLE)/work --gt $(SAMPLE)/gt
 
 test: $(STAMP) ## run the whole test suite (unit, real data, Ray)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -85,7 +85,9 @@ def test_optional_dependency_takes_part_only_when_run(tmp_path, clips):
     s = run_pipeline(wd, clips, stages="ingest,colorstats")  # the gate does not take part
     assert {st: dict(c) for st, c in s.counts.items()} == {"ingest": {"ok": 4}, "colorstats": {"ok": 4}}
     gated = {**SMALL, "gate": {"reject_on": "clip2"}}
-    s = run_pipeline(wd, clips, stages="ingest,gate,colorstats,summary", config=gated)  # now it does: rejects clip2, colorstats reruns
+    s = run_pipeline(
+        wd, clips, stages="ingest,gate,colorstats,summary", config=gated
+    )  # now it does: rejects clip2, colorstats reruns
     assert dict(s.counts["gate"]) == {"ok": 3, "rejected": 1}
     assert dict(s.counts["colorstats"]) == {"ok": 3} and dict(s.counts["summary"]) == {"ok": 3}
     assert "ingest" not in s.counts

@@ -76,7 +76,10 @@ def _run_workdir(args: argparse.Namespace) -> int:
         print(json_lines([m for _, m in results]), end="")
         return 0
     with_gt = [(o, m) for o, m in results if m.registered_fraction is not None or m.delta125 is not None]
-    labelled = [dataclasses.replace(m, clip_id=f"{o.clip_id[:8]} {Path(o.source).stem}"[:40]) for o, m in with_gt]
+    # The table (and its mean) covers accepted clips: those are the labels a trainer would get.
+    labelled = [
+        dataclasses.replace(m, clip_id=f"{o.clip_id[:8]} {Path(o.source).stem}"[:40]) for o, m in with_gt if o.accepted
+    ]
     if labelled:
         print(table(labelled), end="")
     y = yield_summary([o for o, _ in results])

@@ -169,6 +169,7 @@ class MatchesStage(Stage):
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
+        cv2.setRNGSeed(0)  # USAC draws from OpenCV's global RNG: the same clip must give the same matches
         entries, rgbs = _read_frames(ctx.upstream_dir("ingest"))
         names = [e["name"] for e in entries]
         n = len(rgbs)

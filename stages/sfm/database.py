@@ -66,6 +66,7 @@ def build_database(
     tvg = pycolmap.TwoViewGeometryOptions()
     tvg.compute_relative_pose = True
     tvg.min_num_inliers = min_inliers
+    tvg.ransac.random_seed = 0  # COLMAP's default (-1) seeds from the clock: runs would differ
     with colmap_log(log_path or path.with_suffix(".log")):
         pycolmap.geometric_verification(str(path), two_view_geometry_options=tvg)
     return ids

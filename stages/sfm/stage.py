@@ -120,6 +120,7 @@ class SfmStage(Stage):
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
+        pycolmap.set_random_seed(cfg.seed)  # geometric verification and RANSAC: same input, same model
         out = ctx.artifact_dir
         data = read_matches(ctx.upstream_dir("matches"))
         ingest_dir = ctx.upstream_dir("ingest")
