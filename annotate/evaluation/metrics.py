@@ -61,7 +61,9 @@ def pair_errors(
     if pred.shape != gt.shape or gt.shape[1:] != (3, 4):
         raise ValueError(f"camera arrays must both be (N, 3, 4), got {gt.shape} and {pred.shape}")
     present = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool)
-    pred = np.where(present[:, None, None], pred, np.eye(3, 4))  # placeholder rows, overwritten below
+    pred = np.where(
+        present[:, None, None], pred, np.eye(3, 4)
+    )  # rows of absent frames: any valid pose, their pairs are set to 180° below
     i, j = np.triu_indices(n, 1)
     rel_gt = relative_pose(gt[i], gt[j])
     rel_pred = relative_pose(pred[i], pred[j])

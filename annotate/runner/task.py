@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
-import os
 import shutil
 import socket
 import time
@@ -21,6 +20,7 @@ import numpy as np
 from manifests.parquet_io import rows_to_table
 from manifests.schema import SCHEMA_VERSION, SchemaError, Status
 from stages.base import ClipInput, Stage, StageContext, StageResult
+from stages.common.layout import commit_dir
 
 log = logging.getLogger(__name__)
 
@@ -96,17 +96,6 @@ def failed_row(task: Task, error_type: str, message: str, started: dt.datetime |
     return row
 
 
-def _commit(tmp: Path, final: Path) -> None:
-    """Move a finished temp artifact directory into place, replacing a stale one from a killed run."""
-    if final.exists():
-        trash = final.parent / f".trash-{final.name}-{uuid.uuid4().hex[:8]}"
-        os.replace(final, trash)
-        os.replace(tmp, final)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(tmp, final)
-
-
 def execute(task: Task) -> dict[str, Any]:
     """Run ``task`` and return its manifest row (never raises for a stage error)."""
     started = dt.datetime.now(dt.UTC)
@@ -134,7 +123,7 @@ def execute(task: Task) -> dict[str, Any]:
         row["reason"] = result.reason
         rows_to_table([row], task.stage.schema)  # validates names and types inside the worker
         if any(tmp.iterdir()):
-            _commit(tmp, workdir / rel)
+            commit_dir(tmp, workdir / rel)
             row["artifact_dir"] = rel
         return row
     except SchemaError as exc:

@@ -80,9 +80,11 @@ def _atomic_dir(target: Path) -> Path:
     return tmp
 
 
-def _commit_dir(tmp: Path, target: Path) -> None:
+def commit_dir(tmp: Path, target: Path) -> None:
+    """Move a finished temporary directory into place, replacing an existing ``target`` (the old one is
+    renamed to ``.trash-<name>-*`` first, so a crash leaves either the old or the new, never a mix)."""
     if target.exists():
-        old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
+        old = target.parent / f".trash-{target.name}-{uuid.uuid4().hex[:8]}"
         os.replace(target, old)
         os.replace(tmp, target)
         shutil.rmtree(old, ignore_errors=True)
@@ -128,7 +130,7 @@ def write_scene(target: str | Path, scene: Scene) -> Path:
             (tmp / "sources.json").write_text(json.dumps(list(scene.sources)))
         if scene.extra:
             (tmp / "meta.json").write_text(json.dumps(scene.extra, indent=1, sort_keys=True))
-        _commit_dir(tmp, target)
+        commit_dir(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
