@@ -20,10 +20,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pycolmap
 
-from stages.common.geometry import relative_pose
+from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
 
 
 @dataclass(frozen=True)
@@ -83,21 +84,25 @@ def pair_consistency(
     keypoints: Sequence[np.ndarray],
     matches: dict[tuple[int, int], np.ndarray],
     max_pairs: int = 150,
-    max_error_px: float = 2.0,
-    min_explained: float = 0.7,
+    max_rot_err: float = 5.0,
+    max_dir_err: float = 25.0,
     min_matches: int = 40,
+    min_inlier_share: float = 0.8,
+    min_baseline_ratio: float = 0.05,
 ) -> tuple[float, int]:
     """(share of consistent pairs, pairs tested); (1.0, 0) when no pair qualifies.
 
-    A pair is consistent when the model's relative pose explains its verified matches: at least
-    ``min_explained`` of them lie within ``max_error_px`` (Sampson distance, pixels) of the epipolar
-    geometry E = [t]x R implied by the two registered cameras. A wrong but fully registered model
-    (flipped, mirrored or mis-ordered views) cannot explain the matches it was built from. Pairs are
-    the ``max_pairs`` with the most matches.
+    Each pair's relative pose is re-estimated on its own (essential matrix with the model's camera) and
+    compared with the model's: rotation within ``max_rot_err`` degrees and, when the model baseline is at
+    least ``min_baseline_ratio`` of the median scene depth, translation direction within ``max_dir_err``.
+    A two-view estimate that explains less than ``min_inlier_share`` of the pair's matches is not a
+    reliable witness and the pair is not tested. This catches wrong but fully registered models
+    (colmap/glomap #145), which disagree with the two-view geometry they were built from.
     """
     reg = set(rec.reg_image_ids())
     cam = next(iter(rec.cameras.values()))
     f = float(np.mean([cam.focal_length_x, cam.focal_length_y]))
+    depth = _median_depths(rec)
     cand = [
         (len(m), p)
         for p, m in matches.items()
@@ -109,28 +114,20 @@ def pair_consistency(
         m = matches[(i, j)]
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
+        e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, 1.5 / f)
+        if e is None or e.shape != (3, 3):
+            continue
+        n_in, r, t, _ = cv2.recoverPose(e, x1, x2, np.eye(3), mask=mask)
+        if n_in < max(min_matches // 2, min_inlier_share * len(m)):
+            continue
         rel = relative_pose(cam_from_world(rec.images[image_ids[i]]), cam_from_world(rec.images[image_ids[j]]))
-        err = sampson_px(rel, x1, x2, f)
         tested += 1
-        ok += int(np.mean(err <= max_error_px) >= min_explained)
+        rot_err = float(rotation_angle_deg(rel[:, :3].T @ r))
+        dir_err = float(angle_between_deg(rel[:, 3], t.ravel()))
+        scale = depth.get(image_ids[i], 0.0)
+        short = scale > 0 and float(np.linalg.norm(rel[:, 3])) < min_baseline_ratio * scale
+        ok += int(rot_err <= max_rot_err and (short or dir_err <= max_dir_err))
     return (ok / tested if tested else 1.0), tested
-
-
-def sampson_px(cam2_from_cam1: np.ndarray, x1: np.ndarray, x2: np.ndarray, focal: float) -> np.ndarray:
-    """Sampson distance (pixels, approx. via ``focal``) of normalised correspondences (M, 2) to the
-    epipolar geometry of a (3, 4) relative pose; a zero baseline gives infinite error."""
-    r, t = cam2_from_cam1[:, :3], cam2_from_cam1[:, 3]
-    if np.linalg.norm(t) < 1e-12:
-        return np.full(len(x1), np.inf)
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    e = tx @ r
-    h1 = np.c_[x1, np.ones(len(x1))]
-    h2 = np.c_[x2, np.ones(len(x2))]
-    ex1 = h1 @ e.T
-    etx2 = h2 @ e
-    num = np.sum(h2 * ex1, axis=1) ** 2
-    den = ex1[:, 0] ** 2 + ex1[:, 1] ** 2 + etx2[:, 0] ** 2 + etx2[:, 1] ** 2
-    return np.sqrt(num / np.maximum(den, 1e-300)) * focal
 
 
 def _median_depths(rec: pycolmap.Reconstruction) -> dict[int, float]:

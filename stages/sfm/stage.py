@@ -111,7 +111,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 1
+    version = 2
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
