@@ -136,7 +136,13 @@ def sweep_stale(root: Path, max_age_s: float = 86400.0) -> int:
     now, n = time.time(), 0
     for p in root.glob(".*"):
         stale = p.name.startswith(".staging-") or ".old-" in p.name
-        if stale and p.is_dir() and now - p.stat().st_mtime > max_age_s:
+        if not stale:
+            continue
+        try:  # a worker outside the lock may rename its own staging directory meanwhile
+            old = p.is_dir() and now - p.stat().st_mtime > max_age_s
+        except FileNotFoundError:
+            continue
+        if old:
             shutil.rmtree(p, ignore_errors=True)
             n += 1
     return n
