@@ -10,30 +10,18 @@ from runner_helpers import make_image_folder, write_list
 from annotate.cli import COMMANDS, main
 
 
+def _run_ingest(lst, wd) -> int:
+    """The ingest stage over ``lst`` in this process, small frames."""
+    args = ["-q", "run", str(lst), "-w", str(wd), "-j", "0", "--no-progress", "--stage", "ingest"]
+    return main([*args, "--set", "ingest.max_side=32"])
+
+
 @pytest.fixture()
 def workdir(tmp_path):
     folders = [make_image_folder(tmp_path / "in" / f"c{i}", n=3, seed=i) for i in range(3)]
     lst = write_list(tmp_path / "videos.txt", [*folders, tmp_path / "in" / "missing.mp4"])
     wd = tmp_path / "w"
-    assert (
-        main(
-            [
-                "-q",
-                "run",
-                str(lst),
-                "-w",
-                str(wd),
-                "-j",
-                "0",
-                "--no-progress",
-                "--stage",
-                "ingest",
-                "--set",
-                "ingest.max_side=32",
-            ]
-        )
-        == 0
-    )
+    assert _run_ingest(lst, wd) == 0
     return lst, wd
 
 
@@ -53,25 +41,7 @@ def test_status_json_and_rerun_says_nothing_to_do(workdir, capsys):
     assert set(status) == {"ingest"}
     assert {k: status["ingest"][k] for k in ("ok", "rejected", "failed")} == {"ok": 3, "rejected": 0, "failed": 1}
     assert status["ingest"]["seconds"] >= 0
-    assert (
-        main(
-            [
-                "-q",
-                "run",
-                str(lst),
-                "-w",
-                str(wd),
-                "-j",
-                "0",
-                "--no-progress",
-                "--stage",
-                "ingest",
-                "--set",
-                "ingest.max_side=32",
-            ]
-        )
-        == 0
-    )
+    assert _run_ingest(lst, wd) == 0
     out = capsys.readouterr().out
     assert "ran 1 task" in out  # only the failed clip is retried
     assert main(["status", str(wd)]) == 0
