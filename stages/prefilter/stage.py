@@ -85,6 +85,8 @@ class Config(StageConfig):
     # --- heuristic: step 3
     dynamic_residual_px: float = 1.0  #: flow residual (work_side px) of an independently moving pixel
     dynamic_frames: int = 12  #: frames (evenly spread) on which independent motion is measured
+    dynamic_target_px: float = 12.0  #: frame gap for that test: the background moves about this far (px) ...
+    dynamic_max_gap: int = 4  #: ... but at most this many frames (motion off the epipolar lines grows with it)
     dynamic_quantile: float = 0.9  #: per-frame moving fractions are summarised by this quantile
     dynamic_min_fraction: float = 0.02  #: Dynamic when that quantile is at least this share of the image
 

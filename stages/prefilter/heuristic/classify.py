@@ -60,7 +60,13 @@ def classify(
         else (0.0, None)
     )
     tex = texture.textured_fraction(gray, min_eig=cfg.texture_min_eig)
-    fr = dynamics.moving_fractions(gray, residual_px=cfg.dynamic_residual_px, max_frames=cfg.dynamic_frames)
+    fr = dynamics.moving_fractions(
+        gray,
+        residual_px=cfg.dynamic_residual_px,
+        max_frames=cfg.dynamic_frames,
+        target_px=cfg.dynamic_target_px,
+        max_gap=cfg.dynamic_max_gap,
+    )
     dyn_q = float(np.quantile(fr, cfg.dynamic_quantile)) if len(fr) else 0.0
     dominance = float(np.median(fr)) if len(fr) else 0.0
     scene = "Dynamic" if dyn_q >= cfg.dynamic_min_fraction else "Static"

@@ -21,9 +21,24 @@ from stages.prefilter.frames import evenly
 
 
 def moving_fractions(
-    gray: Sequence[np.ndarray], *, residual_px: float, residual_rel: float = 0.05, max_frames: int = 12
+    gray: Sequence[np.ndarray],
+    *,
+    residual_px: float,
+    residual_rel: float = 0.05,
+    max_frames: int = 12,
+    target_px: float = 12.0,
+    max_gap: int = 4,
 ) -> np.ndarray:
     """(K,) fraction of pixels moving independently of the camera, for up to ``max_frames`` evenly
-    spread frames of (h, w) uint8."""
-    masks = raw_masks(gray, residual_px=residual_px, residual_rel=residual_rel, frames=evenly(len(gray), max_frames))
+    spread frames of (h, w) uint8, each compared with the frames ``gap`` before and after it (``gap``:
+    background moves about ``target_px`` pixels, at most ``max_gap`` frames; a wide gap lets motion
+    that is nearly along the epipolar lines build up beyond the flow noise)."""
+    masks = raw_masks(
+        gray,
+        residual_px=residual_px,
+        residual_rel=residual_rel,
+        target_px=target_px,
+        max_gap=max_gap,
+        frames=evenly(len(gray), max_frames),
+    )
     return np.asarray([clean(m, open_px=1, min_area_frac=0.001, close_px=2).mean() for m in masks])
