@@ -80,14 +80,27 @@ def read_parts(workdir: Path, stage: str, *, validate: bool = True) -> pa.Table:
     for path in part_files(workdir, stage):
         table = pq.read_table(path)
         if not table.schema.remove_metadata().equals(schema.remove_metadata()):
-            if validate:
+            if validate and not _is_older_subset(table.schema, schema):
                 raise SchemaError(f"{path}: schema differs from the declared schema of {stage!r}")
             table = table.select([n for n in schema.names if n in table.schema.names])
             table = table.cast(pa.schema([schema.field(n) for n in table.schema.names]))
+            for name in schema.names:  # columns added since the part was written read as nulls
+                if name not in table.schema.names:
+                    table = table.append_column(schema.field(name), pa.nulls(table.num_rows, schema.field(name).type))
+            table = table.select(schema.names)
         tables.append(table.replace_schema_metadata(schema.metadata))
     if not tables:
         return schema.empty_table()
     return pa.concat_tables(tables)
+
+
+def _is_older_subset(found: pa.Schema, declared: pa.Schema) -> bool:
+    """True when ``found`` (a part written by an earlier version) has only declared columns, with the
+    declared types, and every declared column it lacks is nullable: such a part is read with nulls."""
+    for f in found:
+        if declared.get_field_index(f.name) < 0 or not declared.field(f.name).type.equals(f.type):
+            return False
+    return all(f.nullable for f in declared if found.get_field_index(f.name) < 0)
 
 
 def latest_rows(table: pa.Table) -> pa.Table:

@@ -90,6 +90,24 @@ def test_read_rejects_a_foreign_schema(tmp_path):
     assert validate_stage(tmp_path, "toy").problems
 
 
+def test_parts_of_an_older_schema_read_with_new_columns_null(tmp_path):
+    """A stage that gained a (nullable) column still reads the parts its earlier version wrote."""
+    d = tmp_path / "manifests" / "toy"
+    d.mkdir(parents=True)
+    old = pa.schema([f for f in SCHEMA if f.name != "label"])
+    row = {k: v for k, v in _row("a", value=2.5).items() if k != "label"}
+    pq.write_table(pa.Table.from_pylist([row], schema=old), d / "part-old.parquet")
+    write_part(tmp_path, "toy", [_row("b", t=1)])
+    got = {r["clip_id"]: r for r in read_latest(tmp_path, "toy").to_pylist()}
+    assert got["a"]["value"] == 2.5 and got["a"]["label"] is None
+    assert got["b"]["label"] == "x"
+    assert not validate_stage(tmp_path, "toy").problems
+    retyped = pa.schema([f if f.name != "value" else pa.field("value", pa.string()) for f in old])
+    pq.write_table(pa.Table.from_pylist([{**row, "value": "2.5"}], schema=retyped), d / "part-retyped.parquet")
+    with pytest.raises(SchemaError):  # a changed type is not an older version: refuse
+        read_parts(tmp_path, "toy")
+
+
 def test_compact_keeps_only_current_rows(tmp_path):
     for t in range(4):
         write_part(tmp_path, "toy", [_row("a", value=float(t), t=t), _row(f"c{t}", t=t)])

@@ -81,6 +81,21 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
     assert (tmp_path / "colmap.log").stat().st_size > 0
 
 
+def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path):
+    """pycolmap's synthetic rig views its points from widely different directions: a 25 % wrong focal
+    length must cost clearly more reprojection error than the estimate (>= 1.3x the median)."""
+    _, gt_ids, data = _synthetic(noise_px=0.5)
+    ids = build_database(tmp_path / "db.db", data, make_camera(640, 480))
+    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log")[0]
+    errors = checks.observation_errors(rec)
+    assert len(errors) == rec.compute_num_observations()
+    assert np.mean(errors) == pytest.approx(rec.compute_mean_reprojection_error(), rel=1e-6)
+    before = next(iter(rec.cameras.values())).params.copy()
+    assert checks.focal_sensitivity(rec) > 1.3
+    np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, before)  # rec itself untouched
+    assert len(ids) == len(gt_ids)
+
+
 def test_fov_and_distortion_ratio_match_their_definitions():
     cam = pycolmap.Camera(model="PINHOLE", width=1000, height=500, params=[500, 500, 500, 250])
     assert checks.fov_deg(cam) == pytest.approx(90.0, abs=1e-9)
@@ -108,6 +123,8 @@ def test_first_failure_names_the_check_and_value():
     assert checks.first_failure({**good, "fov_deg": 125.0}, th) == ("fov_deg", 125.0)
     assert checks.first_failure({**good, "distortion_ratio": 0.2}, th) == ("distortion_ratio", 0.2)
     assert checks.first_failure({**good, "median_parallax_deg": 0.3}, th) == ("median_parallax_deg", 0.3)
+    assert checks.first_failure({**good, "focal_sensitivity": 1.01}, th) == ("focal_sensitivity", 1.01)
+    assert checks.first_failure({**good, "focal_sensitivity": 1.5}, th) is None
 
 
 def test_source_keys_match_by_stem_value_or_position():

@@ -13,6 +13,12 @@ Definitions (all on the clip's shared camera, the largest model):
 - ``pair_consistency``: share of verified image pairs (up to a cap, most inliers first) whose relative pose,
   re-estimated from their matches with the refined camera (USAC essential matrix), agrees with the model's
   (rotation within ``max_rot_err`` and translation direction within ``max_dir_err``).
+- ``focal_sensitivity``: how much the data pins the focal length down. The model is bundle-adjusted with
+  the focal length held at f / k, f and k f (k = 1.25; poses, points and distortion free) and the value
+  is min(median reprojection error at f / k, at k f) / median error at f. About 1 when a 25 % wrong focal
+  length explains the images as well as the estimate (forward motion without rotation: focal length
+  and depth trade off), so the estimate is arbitrary and so are the poses. Only when the focal length was
+  estimated.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ class Thresholds:
     min_median_parallax_deg: float | None = 1.0
     max_reprojection_error: float | None = 2.0
     min_pair_consistency: float | None = 0.8
+    min_focal_sensitivity: float | None = 1.1
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -145,6 +152,57 @@ def _median_depths(rec: pycolmap.Reconstruction) -> dict[int, float]:
     return out
 
 
+def observation_errors(rec: pycolmap.Reconstruction) -> np.ndarray:
+    """(M,) reprojection error, pixels, of every observation of every 3D point (1e3 for a point behind
+    its camera)."""
+    per_image: dict[int, tuple[list[np.ndarray], list[int]]] = {}
+    for p in rec.points3D.values():
+        for el in p.track.elements:
+            xs, idx = per_image.setdefault(el.image_id, ([], []))
+            xs.append(p.xyz)
+            idx.append(el.point2D_idx)
+    out = []
+    for iid, (xs, idx) in per_image.items():
+        image = rec.images[iid]
+        cam = rec.cameras[image.camera_id]
+        pose = cam_from_world(image)
+        xc = np.asarray(xs) @ pose[:, :3].T + pose[:, 3]
+        uv = np.array([image.points2D[i].xy for i in idx])
+        err = np.full(len(xc), 1e3)
+        front = xc[:, 2] > 1e-9
+        if front.any():
+            proj = np.asarray(cam.img_from_cam(xc[front])).reshape(-1, 2)
+            err[front] = np.linalg.norm(proj - uv[front], axis=1)
+        out.append(err)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _adjusted_with_focal(rec: pycolmap.Reconstruction, factor: float) -> pycolmap.Reconstruction:
+    """A copy of ``rec`` bundle-adjusted with every camera's focal length(s) scaled by ``factor`` and
+    held fixed (principal point fixed; poses, points and distortion refined)."""
+    out = pycolmap.Reconstruction(rec)
+    for cam in out.cameras.values():
+        params = np.array(cam.params, dtype=np.float64)
+        params[list(cam.focal_length_idxs())] *= factor
+        cam.params = params
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = False
+    opts.refine_principal_point = False
+    opts.refine_extra_params = True
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(out, opts)
+    return out
+
+
+def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25) -> float:
+    """min(median error at f / factor, at factor x f) / median error at f; see the module doc."""
+    base = float(np.median(observation_errors(_adjusted_with_focal(rec, 1.0))))
+    if not np.isfinite(base) or base <= 0:
+        return float("nan")
+    off = [float(np.median(observation_errors(_adjusted_with_focal(rec, k)))) for k in (1 / factor, factor)]
+    return min(off) / base
+
+
 def homography_ratio(two_view: Sequence[dict]) -> float:
     """Median h_ratio over the verified pairs of the matches stage's two_view.json entries (0 when none)."""
     h = [p["h_ratio"] for p in two_view if p.get("inliers", 0) > 0]
@@ -161,6 +219,7 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("median_parallax_deg", th.min_median_parallax_deg, None),
         ("mean_reprojection_error", None, th.max_reprojection_error),
         ("pair_consistency", th.min_pair_consistency, None),
+        ("focal_sensitivity", th.min_focal_sensitivity, None),
     ]
     for name, lo, hi in rules:
         v = values.get(name)

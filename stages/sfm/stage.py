@@ -64,6 +64,7 @@ class Config(StageConfig):
     min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
     max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
     min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
+    min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
     def __post_init__(self) -> None:
@@ -82,6 +83,7 @@ class Config(StageConfig):
             self.min_median_parallax_deg,
             self.max_reprojection_error,
             self.min_pair_consistency,
+            self.min_focal_sensitivity,
         )
 
 
@@ -111,7 +113,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 2
+    version = 3
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -163,13 +165,20 @@ class SfmStage(Stage):
         frames_dir = ingest_dir / "frames"
         best: _Attempt | None = None
         if not use_ff:
-            best = self._attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data)
+            best = self._attempt(
+                cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data, k_known is None
+            )
             if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
                 # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
                 # second opinion from the other mapper; the better-ranked attempt is kept.
                 alt_params = replace(params, kind=cfg.fallback_mapper)
                 alt = self._attempt(
-                    cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path), n, image_ids, data
+                    cfg.fallback_mapper,
+                    run_mapper(db, frames_dir, alt_params, log_path),
+                    n,
+                    image_ids,
+                    data,
+                    k_known is None,
                 )
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
@@ -183,7 +192,9 @@ class SfmStage(Stage):
             rec = reconstruct_from_poses(
                 init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
-            best = self._attempt("reference-poses", [rec], n, image_ids, data, f"feed-forward:{init.backend}")
+            best = self._attempt(
+                "reference-poses", [rec], n, image_ids, data, k_known is None, f"feed-forward:{init.backend}"
+            )
         assert best is not None
         rec = best.rec
         columns: dict[str, Any] = {
@@ -230,17 +241,21 @@ class SfmStage(Stage):
         n: int,
         image_ids: list[int],
         data: Any,
+        focal_estimated: bool,
         init: str = "essential",
     ) -> _Attempt:
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
-        values = self._measure(rec, n, image_ids, data)
+        values = self._measure(rec, n, image_ids, data, focal_estimated)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
-    def _measure(self, rec: pycolmap.Reconstruction, n: int, image_ids: list[int], data: Any) -> dict[str, float]:
+    def _measure(
+        self, rec: pycolmap.Reconstruction, n: int, image_ids: list[int], data: Any, focal_estimated: bool
+    ) -> dict[str, float]:
         cam = next(iter(rec.cameras.values()))
         consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches)
+        extra = {"focal_sensitivity": chk.focal_sensitivity(rec)} if focal_estimated else {}
         return {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.fov_deg(cam),
@@ -249,4 +264,5 @@ class SfmStage(Stage):
             "median_parallax_deg": chk.median_parallax_deg(rec),
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
+            **extra,
         }
