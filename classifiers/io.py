@@ -14,6 +14,7 @@ Loading checks the stored feature schema against :data:`~classifiers.features.FE
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -30,7 +31,7 @@ from classifiers.features import FEATURE_SCHEMA, FeatureSchema, SchemaMismatchEr
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MODEL_FILE", "ModelFormatError", "load_model", "save_model"]
+__all__ = ["MODEL_FILE", "ModelFormatError", "load_model", "model_fingerprint", "save_model"]
 
 MODEL_FILE = "model.json"
 FORMAT = 1
@@ -41,6 +42,19 @@ _TRUSTED_PREFIXES = ("sklearn.", "numpy.", "builtins.")
 
 class ModelFormatError(ValueError):
     """A model directory is missing files, has an unknown format or holds unexpected types."""
+
+
+def model_fingerprint(model_dir: str | Path) -> str:
+    """16-hex content hash of every file of a saved model (names and bytes): two directories with the
+    same fingerprint score every clip identically. Raises ModelFormatError when there is no model."""
+    root = Path(model_dir)
+    if not (root / MODEL_FILE).is_file():
+        raise ModelFormatError(f"{root} is not a model directory (no {MODEL_FILE})")
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()[:16]
 
 
 def save_model(model: QualityModel, out_dir: str | Path) -> Path:

@@ -227,6 +227,11 @@ class Stage(abc.ABC):
             raise ConfigError(f"stage {self.name!r} expects a {self.Config.__name__}, got {type(config).__name__}")
         self.config = config
 
+    def identity(self) -> Mapping[str, Any]:
+        """What besides the config decides this stage's output (e.g. the content hash of a model the
+        config points at); part of the config hash, so changing it reruns the stage. Default: nothing."""
+        return {}
+
     def setup(self) -> None:  # noqa: B027  (optional hook, deliberately a no-op by default)
         """Load weights / open endpoints. Called once per worker, not per clip."""
 

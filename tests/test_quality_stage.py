@@ -184,3 +184,24 @@ def test_missing_scene_is_a_typed_error(tmp_path):
     (tmp_path / "sfm").mkdir()
     with pytest.raises(QualityInputError):
         run(QualityStage(), tmp_path, {"sfm": tmp_path / "sfm"}, {})
+
+
+def test_retraining_into_the_same_model_dir_changes_the_config_hash(model_dir, tmp_path):
+    """The model's content is part of the quality stage's identity: replacing the files under the same
+    model_dir must rerun the stage (a new config hash), the same files must not."""
+    import shutil
+
+    from annotate.runner.driver import stage_hash
+    from classifiers.io import ModelFormatError, model_fingerprint
+
+    copy = tmp_path / "model"
+    shutil.copytree(model_dir, copy)
+    before = stage_hash(QualityStage(Config(model_dir=str(copy))), {"sfm": "h"})
+    assert before == stage_hash(QualityStage(Config(model_dir=str(copy))), {"sfm": "h"})
+    assert model_fingerprint(copy) == model_fingerprint(model_dir)  # content, not path
+    forest = next(copy.rglob("random_forest.skops"))
+    forest.write_bytes(forest.read_bytes() + b"\0")
+    assert stage_hash(QualityStage(Config(model_dir=str(copy))), {"sfm": "h"}) != before
+    assert stage_hash(QualityStage(Config()), {"sfm": "h"}) != before
+    with pytest.raises(ModelFormatError):
+        model_fingerprint(tmp_path / "nothing")

@@ -47,13 +47,17 @@ def workdir_lock(workdir: Path) -> Iterator[None]:
 
 
 def stage_hash(stage: Stage, upstream_hashes: Mapping[str, str]) -> str:
-    """Config identity: the stage's name, version, config and the hashes of the stages it uses."""
+    """Config identity: the stage's name, version, config, :meth:`~stages.base.Stage.identity` and the
+    hashes of the stages it uses."""
     payload = {
         "stage": stage.name,
         "version": stage.version,
         "config": stage.config.to_dict(),
         "upstream": dict(upstream_hashes),
     }
+    identity = stage.identity()
+    if identity:  # only when there is one, so that stages without it keep their hashes
+        payload["identity"] = dict(identity)
     return stable_hash(payload)
 
 

@@ -10,7 +10,6 @@ Reads the deepest upstream ``scene/`` (consistency, mvs, sfm: cameras, depths, v
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -23,7 +22,7 @@ import numpy as np
 
 from classifiers.ensemble import QualityModel
 from classifiers.features import FEATURE_SCHEMA, compute_features
-from classifiers.io import MODEL_FILE, load_model
+from classifiers.io import load_model, model_fingerprint
 from manifests.schemas.quality import QUALITY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
@@ -85,12 +84,16 @@ class QualityStage(Stage):
     _model: QualityModel | None = None
     _model_id: str | None = None
 
+    def identity(self) -> Mapping[str, Any]:
+        """The model's content hash: retraining into the same model_dir reruns the stage."""
+        return {"model": model_fingerprint(self.config.model_dir)} if self.config.model_dir is not None else {}
+
     def setup(self) -> None:
         """Load the model once per worker (raises SchemaMismatchError / ModelFormatError)."""
         if self.config.model_dir is not None and self._model is None:
             root = Path(self.config.model_dir)
             self._model = load_model(root)
-            self._model_id = hashlib.sha256((root / MODEL_FILE).read_bytes()).hexdigest()[:16]
+            self._model_id = model_fingerprint(root)
             log.info("quality model %s (%s) loaded", root, self._model_id)
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:

@@ -14,6 +14,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -27,7 +28,7 @@ from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, make_initialiser
-from stages.sfm.mapper import MapperParams, run_mapper
+from stages.sfm.mapper import MapperParams, colmap_log, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 
 log = logging.getLogger(__name__)
@@ -166,7 +167,7 @@ class SfmStage(Stage):
         best: _Attempt | None = None
         if not use_ff:
             best = self._attempt(
-                cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data, k_known is None
+                cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data, k_known is None, log_path
             )
             if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
                 # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
@@ -179,6 +180,7 @@ class SfmStage(Stage):
                     image_ids,
                     data,
                     k_known is None,
+                    log_path,
                 )
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
@@ -193,7 +195,7 @@ class SfmStage(Stage):
                 init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
             best = self._attempt(
-                "reference-poses", [rec], n, image_ids, data, k_known is None, f"feed-forward:{init.backend}"
+                "reference-poses", [rec], n, image_ids, data, k_known is None, log_path, f"feed-forward:{init.backend}"
             )
         assert best is not None
         rec = best.rec
@@ -242,12 +244,14 @@ class SfmStage(Stage):
         image_ids: list[int],
         data: Any,
         focal_estimated: bool,
+        log_path: Path,
         init: str = "essential",
     ) -> _Attempt:
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
-        values = self._measure(rec, n, image_ids, data, focal_estimated)
+        with colmap_log(log_path):  # the focal-sensitivity bundle adjustments log through glog
+            values = self._measure(rec, n, image_ids, data, focal_estimated)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
     def _measure(
