@@ -232,6 +232,18 @@ class Stage(abc.ABC):
         config points at); part of the config hash, so changing it reruns the stage. Default: nothing."""
         return {}
 
+    def outputs_present(self, workdir: Path, row: Mapping[str, Any]) -> bool:
+        """Whether an ``ok`` row's outputs outside the workdir's artifact tree still exist (e.g. an
+        exported scene somebody deleted, or one :meth:`finalize` withdrew); the driver reruns the stage
+        for the clip when not. Default: True."""
+        return True
+
+    def finalize(self, workdir: Path, current: Mapping[str, Mapping[str, Any] | None]) -> None:  # noqa: B027
+        """Called by the driver once at the end of every run that selected this stage (in the driver's
+        process), with each of the run's clip ids mapped to its row for the current config (None when
+        it has none, e.g. it stopped upstream). For work across clips, e.g. withdrawing outputs of
+        clips the current config no longer accepts. Default: nothing."""
+
     def setup(self) -> None:  # noqa: B027  (optional hook, deliberately a no-op by default)
         """Load weights / open endpoints. Called once per worker, not per clip."""
 

@@ -340,6 +340,22 @@ def test_whole_pipeline_exports_and_reruns_nothing(tmp_path: Path) -> None:
     assert np.allclose(rec.cameras[1].params[2:], sc.intrinsics[0, :2, 2] + 0.5, atol=1e-12)
     assert run()["tasks_run"] == 0
 
+    # settings under which sfm rejects the clip: its exported scene and shards are withdrawn
+    strict = configured_pipeline(
+        load_run_config(None, [f"export.export_dir={json.dumps(str(out))}", "sfm.min_registered_ratio=1.01"])
+    )
+    ex = make_executor("local", 0)
+    try:
+        Driver(strict, select(",".join(needed), strict), tmp_path / "w", ex, progress=False).run(parse_list(folder))
+    finally:
+        ex.close()
+    assert not (out / "orbit_scene").exists() and (out / "sequence_list.txt").read_text() == ""
+    assert not list((out / "shards").glob("orbit_scene-*.tar"))
+    # back to the first settings: sfm's rows are current again, export's scene is gone, so export reruns alone
+    back = run()
+    assert back["tasks_run"] == 1 and back["stages"]["export"] == {"ok": 1}, back
+    assert len(read_scene(out / "orbit_scene")) == 16 and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
+
 
 def test_cli_export_dir_becomes_the_stage_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import argparse

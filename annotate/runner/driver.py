@@ -12,7 +12,7 @@ import heapq
 import logging
 import time
 from collections import Counter, defaultdict, deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -167,6 +167,11 @@ class Driver:
         for name in self.pipeline:
             table = read_latest(self.workdir, name, self.hashes[name])
             rows[name] = {r["clip_id"]: r for r in table.to_pylist() if r["clip_id"] in clip_ids}
+            stage = self.pipeline[name]
+            for clip_id, row in list(rows[name].items()):
+                if row["status"] == Status.OK.value and not stage.outputs_present(self.workdir, row):
+                    log.info("%s: %s's outputs are gone; it runs again", clip_id[:8], name)
+                    del rows[name][clip_id]
         return rows
 
     def _next_stage(self, clip_id: str, rows: Mapping[str, Mapping[str, dict[str, Any]]]) -> tuple[str | None, str]:
@@ -212,6 +217,7 @@ class Driver:
                 todo[name] += 1
 
         if not ready:
+            self._finalize(rows, by_id)
             summary.seconds = time.monotonic() - t0
             return summary
 
@@ -258,8 +264,16 @@ class Driver:
             for handle in list(in_flight):
                 with contextlib.suppress(Exception):
                     handle.cancel()
+        self._finalize(rows, by_id)
         summary.seconds = time.monotonic() - t0
         return summary
+
+    def _finalize(self, rows: Mapping[str, Mapping[str, dict[str, Any]]], clip_ids: Iterable[str]) -> None:
+        """Each selected stage's end-of-run hook (after the manifests are flushed), with this run's
+        clips and their current rows."""
+        for name in self.selected:
+            stage = self.pipeline[name]
+            stage.finalize(self.workdir, {c: rows[name].get(c) for c in clip_ids})
 
     def _record(self, row: dict[str, Any], rows: dict, summary: RunSummary, progress: Progress) -> None:
         stage = row["stage"]

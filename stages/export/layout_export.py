@@ -130,6 +130,26 @@ def commit_scene(staged: Path, target: Path) -> None:
         os.replace(staged, target)
 
 
+def withdraw_scenes(root: Path, clip_ids: set[str]) -> list[str]:
+    """Remove the exported scenes (and their shards) of ``clip_ids`` from the export root and rebuild
+    the sequence list; the clips keep their name claims. Call under :func:`export_lock`. Returns the
+    names removed. Each scene is first renamed out of the listing, so a reader never sees half of one."""
+    removed = []
+    for name in complete_scenes(root):
+        marker = read_marker(root / name) or {}
+        if marker.get("clip_id") not in clip_ids:
+            continue
+        trash = root / f".{name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(root / name, trash)
+        for rel in marker.get("shards", []):
+            (root / rel).unlink(missing_ok=True)
+        shutil.rmtree(trash, ignore_errors=True)
+        removed.append(name)
+    if removed:
+        rebuild_sequence_list(root)
+    return removed
+
+
 def sweep_stale(root: Path, max_age_s: float = 86400.0) -> int:
     """Delete staging and replaced directories older than ``max_age_s`` (left by killed workers).
     Call under :func:`export_lock`. Returns how many were removed."""

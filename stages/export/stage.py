@@ -45,9 +45,11 @@ from stages.export.layout_export import (
     claim_scene_name,
     commit_scene,
     export_lock,
+    read_marker,
     rebuild_sequence_list,
     staging_dir,
     sweep_stale,
+    withdraw_scenes,
 )
 from stages.export.ranking import covisibility, covisibility_ranking
 from stages.export.shards import shard_regex, write_scene_shards
@@ -106,6 +108,26 @@ class ExportStage(Stage):
             return self._write(clip, ctx, root, name, staged, got)
         finally:
             shutil.rmtree(staged, ignore_errors=True)
+
+    def outputs_present(self, workdir: Path, row: Mapping[str, Any]) -> bool:
+        """The exported scene of an ``ok`` row is still complete in the export root and is this clip's."""
+        path = row.get("export_path")
+        marker = read_marker(Path(path)) if path else None
+        return marker is not None and marker.get("clip_id") == row["clip_id"]
+
+    def finalize(self, workdir: Path, current: Mapping[str, Mapping[str, Any] | None]) -> None:
+        """Withdraw the exported scenes of this run's clips that have no ``ok`` export row for the
+        current config (rejected or stopped upstream since, or failed): the export root and its sequence
+        list only ever hold scenes the current settings accept. Scenes of clips outside this run (e.g.
+        other workdirs sharing the root) are left alone."""
+        root = self.export_root(workdir)
+        stale = {c for c, row in current.items() if row is None or row["status"] != "ok"}
+        if not stale or not root.is_dir():
+            return
+        with export_lock(root):
+            removed = withdraw_scenes(root, stale)
+        for name in removed:
+            log.info("withdrew exported scene %s: its clip is not accepted under the current settings", name)
 
     def _write(
         self, clip: ClipInput, ctx: StageContext, root: Path, name: str, staged: Path, got: Assembled
