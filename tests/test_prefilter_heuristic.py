@@ -132,3 +132,12 @@ def test_thresholds_are_settings(tmp_path):
     with pytest.raises(ValueError):
         Config(n_frames=0)
     assert Config.from_dict({"parallax_min": "0.01"}).parallax_min == 0.01
+
+
+def test_mixed_frame_sizes_get_a_verdict_not_an_error(shared_data, tmp_path):
+    """An unordered photo collection (10 photos, 7 sizes, portrait and landscape): the measures run on
+    frames brought to one size, and the clip gets a verdict row."""
+    folder = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
+    (row,) = run_prefilter(tmp_path / "w", [folder]).values()
+    assert row["status"] in ("ok", "rejected"), (row["error_type"], row["error"])
+    assert row["classification"] in ("ACCEPT", "REJECT_SOFT", "REJECT_HARD")

@@ -124,6 +124,16 @@ def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(sh
     assert row["focal_sensitivity"] < 1.05
 
 
+@pytest.mark.slow
+def test_photos_of_different_sizes_are_rejected_with_the_reason(shared_data, tmp_path):
+    """sfm models one shared camera per clip: a collection of differently sized photos is rejected by a
+    named check, not reconstructed with a camera that fits none of them."""
+    rows = run_case(tmp_path / "w", shared_data / "multiview_sacre_coeur_hloc" / "mapping", {})
+    (row,) = rows["sfm"]
+    assert row["status"] == "rejected" and row["failed_check"] == "uniform_size", row["reason"]
+    assert row["failed_value"] >= 2
+
+
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     from annotate.synth.writer import synth_clip

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -54,3 +55,14 @@ def to_gray(rgb: np.ndarray, max_side: int) -> np.ndarray:
     if s < 1:
         g = cv2.resize(g, (max(1, round(g.shape[1] * s)), max(1, round(g.shape[0] * s))), interpolation=cv2.INTER_AREA)
     return g
+
+
+def common_size(frames: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """The frames, those whose (h, w) differs from the first frame's resized to it (an unordered photo
+    collection mixes sizes and orientations; the pre-filter's measures compare frames pixel by pixel,
+    and a distorted aspect ratio is harmless to them)."""
+    if not frames:
+        return []
+    h, w = frames[0].shape[:2]
+    interp = cv2.INTER_AREA
+    return [f if f.shape[:2] == (h, w) else cv2.resize(f, (w, h), interpolation=interp) for f in frames]

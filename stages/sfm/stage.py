@@ -129,6 +129,17 @@ class SfmStage(Stage):
         ingest_dir = ctx.upstream_dir("ingest")
         frames = json.loads((ingest_dir / "frames.json").read_text())
         n = len(data.frames)
+        sizes = sorted({(f.get("width"), f.get("height")) for f in frames})
+        if len(sizes) > 1:  # e.g. an unordered photo collection; the clip's one shared camera cannot fit it
+            return StageResult.rejected(
+                f"check uniform_size failed: the frames have {len(sizes)} sizes ({sizes[:3]}...); "
+                "sfm models one shared camera per clip",
+                n_frames=n,
+                n_registered=0,
+                registered_ratio=0.0,
+                failed_check="uniform_size",
+                failed_value=float(len(sizes)),
+            )
         h_ratio = chk.homography_ratio(data.two_view)
         if h_ratio > cfg.max_homography_ratio:
             return StageResult.rejected(

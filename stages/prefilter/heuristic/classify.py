@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from stages.prefilter.frames import to_gray
+from stages.prefilter.frames import common_size, to_gray
 from stages.prefilter.heuristic import blur, cuts, dynamics, overlay, parallax, synthetic_content, texture
 from stages.prefilter.prompt import Verdict
 
@@ -34,6 +34,7 @@ def classify(
     cfg: Any, frames: list[np.ndarray], entries: list[dict[str, Any]], source: str, source_kind: str
 ) -> HeuristicResult:
     """Scores and verdict for one clip. ``frames``: ingest RGB frames; ``cfg``: the prefilter Config."""
+    frames = common_size(frames)
     gray = [to_gray(f, cfg.work_side) for f in frames]
 
     # shot cuts: a dense low-res pass of the video (exact source indices), or the ingest frames (folders)
