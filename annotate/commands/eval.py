@@ -63,6 +63,7 @@ def _run_workdir(args: argparse.Namespace) -> int:
     from annotate.evaluation import MatchError, json_lines, table
     from annotate.evaluation.workdir import evaluate_workdir, yield_summary
     from stages.common.layout import LayoutError
+    from stages.export.layout_export import base_scene_name
 
     if not (args.workdir / "manifests").is_dir():
         raise CLIError(f"{args.workdir} is not an annotate workdir (no manifests/)")
@@ -78,7 +79,9 @@ def _run_workdir(args: argparse.Namespace) -> int:
     with_gt = [(o, m) for o, m in results if m.registered_fraction is not None or m.delta125 is not None]
     # The table (and its mean) covers accepted clips: those are the labels a trainer would get.
     labelled = [
-        dataclasses.replace(m, clip_id=f"{o.clip_id[:8]} {Path(o.source).stem}"[:40]) for o, m in with_gt if o.accepted
+        dataclasses.replace(m, clip_id=f"{o.clip_id[:8]} {base_scene_name(o.source)}"[:40])
+        for o, m in with_gt
+        if o.accepted
     ]
     if labelled:
         print(table(labelled), end="")
@@ -87,7 +90,7 @@ def _run_workdir(args: argparse.Namespace) -> int:
     print(f"yield: {y['accepted']} of {y['clips']} clips accepted; stopped at {stopped}")
     for o, _ in results:
         if not o.accepted:
-            print(f"  {o.clip_id[:8]} {Path(o.source).name}: {o.stage}: {o.reason}")
+            print(f"  {o.clip_id[:8]} {base_scene_name(o.source)}: {o.stage}: {o.reason}")
     missing = len(results) - len(with_gt)
     if missing:
         print(f"({missing} clip(s) without a matching GT scene or without predictions)")

@@ -1,0 +1,133 @@
+"""Issue 7's end-to-end acceptance: ``annotate run --stage all`` on the shared real cases plus the synthetic
+suite, then every clip's outcome against what it should be.
+
+Steps (all under ``--out``, default ``./acceptance``): render the synthetic suite; convert the shared
+cases' ground truth to unified-layout scenes (``gt/<case>``) next to the suite's; write the clip list
+and a CPU-sized config (``--max-frames`` frames a clip, frames at most ``--max-side`` pixels, the
+sample's lighter PatchMatch); run every stage; evaluate the workdir. It prints the eval table and
+yield, then the verdicts:
+
+- every clip that should be rejected (synthetic presets whose expected verdict is not ACCEPT; the
+  shared videos with cuts, animation, a screen recording or a static camera) is rejected;
+- every accepted clip with ground truth has AUC@30 >= 95 and, where the GT has depth, delta<1.25 >= 99 %.
+
+Exit status 1 when a verdict fails. ``python benchmarks/bench_acceptance.py [--out DIR] [-j 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+#: shared case -> (input path inside the case, has GT)
+SHARED = {
+    "strecha_fountain_p11": ("images", True),
+    "middlebury_mvs_temple_sparse_ring": ("images", True),
+    "middlebury2014_motorcycle_stereo": ("images", True),
+    "kitti_odometry_seq_a": ("image_l", True),
+    "icl_nuim_livingroom1_clean_open3d": ("image", True),
+    "instant_ngp_fox": ("images", True),
+    "video_shot_cuts_bikes": ("bikes.mp4", False),
+    "video_animation_big_buck_bunny": ("bigbuckbunny.mp4", False),
+    "video_screen_recording_terminal": ("tutorial.mp4", False),
+    "video_static_camera_people": ("one-by-one-person-detection.mp4", False),
+    "video_dynamic_lady_running": ("lady-running.mp4", False),
+    "multiview_sacre_coeur_hloc": ("mapping", False),
+    "image_pairs_lightglue_assets": (".", False),
+}
+#: shared cases the pre-filter must reject (data/README.md)
+MUST_REJECT = {
+    "video_shot_cuts_bikes",
+    "video_animation_big_buck_bunny",
+    "video_screen_recording_terminal",
+    "video_static_camera_people",
+}
+
+
+def shared_data() -> Path:
+    return Path(os.environ.get("ANNOTATE_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def cli(*args: str) -> None:
+    cmd = [sys.executable, "-m", "annotate", *args]
+    print("$ annotate " + " ".join(args), flush=True)
+    subprocess.run(cmd, check=True, cwd=REPO)
+
+
+def prepare(out: Path, max_frames: int, max_side: int) -> tuple[Path, Path, dict[str, bool]]:
+    """Suite, GT scenes, clip list and config; returns (list, config, {source: must be rejected})."""
+    from annotate.gt import ReaderOptions, convert
+
+    synth, gt = out / "synth", out / "gt"
+    if not (synth / "videos.txt").exists():
+        cli("synth", str(synth), "--suite")
+    gt.mkdir(parents=True, exist_ok=True)
+    sources: dict[str, bool] = {}
+    for meta_path in sorted((synth / "gt").glob("*/meta.json")):
+        name = meta_path.parent.name
+        link = gt / name
+        if not link.exists():
+            link.symlink_to(meta_path.parent.resolve())
+        expected = json.loads(meta_path.read_text())["expected_verdict"]
+        sources[str((synth / "videos" / f"{name}.mp4").resolve())] = expected != "ACCEPT"
+    root = shared_data()
+    for case, (inner, has_gt) in SHARED.items():
+        if not (root / case).is_dir():
+            print(f"(skipping {case}: not under {root})")
+            continue
+        if has_gt and not (gt / case).exists():
+            convert(root / case, gt / case, "auto", ReaderOptions())
+        sources[str((root / case / inner).resolve())] = case in MUST_REJECT
+    lst = out / "clips.txt"
+    lst.write_text("".join(f"{s}\n" for s in sources))
+    cfg = out / "acceptance.toml"
+    cfg.write_text(
+        f"[ingest]\nmax_frames = {max_frames}\nmax_side = {max_side}\n\n[mvs]\nwindow_radius = 3\nnum_sources = 3\n"
+    )
+    return lst, cfg, sources
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=REPO / "acceptance")
+    ap.add_argument("-j", "--workers", type=int, default=2)
+    ap.add_argument("--max-frames", type=int, default=24)
+    ap.add_argument("--max-side", type=int, default=480)
+    args = ap.parse_args()
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    lst, cfg, must_reject = prepare(out, args.max_frames, args.max_side)
+    t0 = time.perf_counter()
+    cli("run", "--stage", "all", "-w", str(out / "work"), "--config", str(cfg), "-j", str(args.workers),
+        "--no-progress", str(lst))  # fmt: skip
+    print(f"run: {time.perf_counter() - t0:.0f} s wall, {len(must_reject)} clips")
+    cli("eval", "--workdir", str(out / "work"), "--gt", str(out / "gt"))
+
+    from annotate.evaluation.workdir import evaluate_workdir
+
+    problems = []
+    for outcome, m in evaluate_workdir(out / "work", out / "gt"):
+        src = str(Path(outcome.source).resolve())
+        if must_reject.get(src) and outcome.accepted:
+            problems.append(f"{src}: accepted, should be rejected")
+        if outcome.accepted and m.auc30 is not None:
+            if m.auc30 < 95:
+                problems.append(f"{src}: accepted with AUC@30 {m.auc30:.1f} < 95")
+            if m.delta125 is not None and m.delta125 < 99:
+                problems.append(f"{src}: accepted with delta<1.25 {m.delta125:.2f} % < 99 %")
+    print("\nacceptance: " + ("PASS" if not problems else "FAIL"))
+    for p in problems:
+        print(f"  {p}")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
