@@ -119,7 +119,7 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
 @pytest.mark.xfail(
     reason="issue 6 target not met: the capsule 'people' of dynamic-people move mostly along the epipolar "
     "lines of the sideways camera; their moving share (~0.017) sits just under dynamic_min_fraction (0.02) "
-    "and flips with the CPU's flow rounding",
+    "and flips with small differences between encodes of the same frames",
     strict=False,
 )
 def test_dynamic_people_reads_dynamic(suite_run):
