@@ -137,12 +137,19 @@ def view_costs(
     v = (normal / c[:, None]) @ views.k_inv  # (M, 3): rows are (K^-T n / c)^T
     p_h = torch.stack([ref.xy[:, 0], ref.xy[:, 1], ones], -1)  # (M, 3)
     vp = (v * p_h).sum(-1)  # (M,)
-    vq = vp[:, None] + v[:, :2] @ offsets.T  # (M, P)
     ap = p_h @ a_n.transpose(1, 2)  # (S, M, 3)
-    ad = offsets @ a_n[:, :, :2].transpose(1, 2)  # (S, P, 3)
-    hq = torch.addcmul(ap[:, :, None] + ad[:, None], u_n[:, None, None], vq[None, :, :, None])  # (S, M, P, 3)
-    grid = hq[..., :2] * hq[..., 2:].clamp_min(1e-6).reciprocal()  # (S, M, P, 2)
     hp = ap + u_n[:, None] * vp[None, :, None]  # (S, M, 3): the centre, normalised source coordinates
+    # A sample at offset (dx, dy) lands at hp + k_x dx + k_y dy with k_x = A[:, 0] + u v_x (and y alike):
+    # each homogeneous coordinate is affine in the offset, so all P samples come from one small GEMM,
+    # (S, M, 3, 3) @ (3, P), instead of several passes over an (S, M, P, 3) tensor.
+    k_x = a_n[:, None, :, 0] + u_n[:, None, :] * v[None, :, 0:1]  # (S, M, 3)
+    k_y = a_n[:, None, :, 1] + u_n[:, None, :] * v[None, :, 1:2]
+    basis = torch.cat([torch.ones_like(offsets[:, :1]), offsets], 1).T  # (3, P): 1, dx, dy
+    hq = torch.stack([hp, k_x, k_y], -1) @ basis  # (S, M, 3, P)
+    rz = hq[:, :, 2].clamp_min(1e-6).reciprocal_()  # (S, M, P)
+    grid = torch.empty((*rz.shape, 2), dtype=rz.dtype, device=rz.device)  # (S, M, P, 2)
+    torch.mul(hq[:, :, 0], rz, out=grid[..., 0])
+    torch.mul(hq[:, :, 1], rz, out=grid[..., 1])
     b = F.grid_sample(views.images, grid, mode="bilinear", padding_mode="border", align_corners=True)[:, 0]
     w = ref.w[None]
     wb = w * b

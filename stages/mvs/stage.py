@@ -69,7 +69,7 @@ class Config(StageConfig):
     min_triangulation_angle: float = 0.5  #: cameras-only depth range: farthest depth, degrees
     max_triangulation_angle: float = 60.0  #: cameras-only depth range: nearest depth, degrees
     seed: int = 0  #: random seed of the hypotheses
-    compile: bool = False  #: torch.compile the patchmatch cost (about 2x faster; ~1 min compiling per worker)
+    compile: bool = False  #: torch.compile the patchmatch cost (slower than eager on CPU here: 4.5 vs 2.75 s/frame)
     colmap_geom_consistency: bool = True  #: colmap backend: geometric-consistency pass
     colmap_window_radius: int = 5  #: colmap backend: patch half size
     colmap_iterations: int = 5  #: colmap backend: sweeps
