@@ -53,7 +53,7 @@ class PatchMatchOptions:
     top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
-    compile: bool = False  #: torch.compile the cost (measured slower than eager on CPU since the GEMM warp; ~20 s compiling)
+    compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
     seed: int = 0  #: random seed (results are deterministic per device)
     device: str = "cpu"  #: torch device
 
