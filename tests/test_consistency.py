@@ -121,6 +121,29 @@ def test_stage_rejects_a_clip_with_too_few_valid_pixels(tmp_path: Path) -> None:
     assert res.columns["valid_fraction"] == 0.0
 
 
+@pytest.mark.parametrize(
+    ("upstream", "movers"),
+    [
+        ({}, False),
+        ({"masks": {"masked_fraction": 0.001}}, False),
+        ({"masks": {"masked_fraction": 0.02}}, True),
+        ({"masks": {"masked_fraction": 0.0}, "prefilter": {"scene_dynamics": "Dynamic"}}, True),
+    ],
+)
+def test_clips_with_movers_need_more_agreeing_frames(tmp_path: Path, upstream: dict, movers: bool) -> None:
+    depths, _, _ = _rig()
+    depths[1] = 3.0  # frames 0 and 2 agree with one neighbour (each other), frame 1 with none
+    out = tmp_path / "out"
+    out.mkdir()
+    cfg = ConsistencyStage.Config(num_neighbours=0, min_agree=1, min_agree_with_movers=2, min_valid_fraction=0.0)
+    res = ConsistencyStage(cfg).process(
+        ClipInput("c", "src"), upstream, StageContext(tmp_path, out, {"mvs": _mvs_dir(tmp_path, depths)})
+    )
+    assert res.columns["movers"] is movers and res.columns["min_agree"] == (2 if movers else 1)
+    # with one agreeing neighbour required, frames 0 and 2 keep their overlap; with two, nothing is left
+    assert (res.columns["valid_fraction"] == 0.0) if movers else (res.columns["valid_fraction"] > 0.4)
+
+
 def test_stage_without_depths_is_a_typed_error(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()

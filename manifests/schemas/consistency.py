@@ -17,5 +17,6 @@ CONSISTENCY = register_schema(
         pa.field("depth_fraction", pa.float64()),  # pixels that had depth before the check
         pa.field("min_agree", pa.int32()),  # neighbours required to agree (after capping by those available)
         pa.field("mean_neighbours", pa.float64()),
+        pa.field("movers", pa.bool_()),  # movers seen upstream: min_agree raised to min_agree_with_movers
     ],
 )

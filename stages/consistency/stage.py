@@ -11,6 +11,7 @@ valid. A clip whose valid-pixel fraction is below ``min_valid_fraction`` is reje
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -41,10 +42,12 @@ class Config(StageConfig):
     reproj_tol: float = 2.0  #: largest forward-backward reprojection distance, pixels
     min_agree: int = 2  #: neighbours that must agree (capped at the neighbours a frame has; 2 frames -> 1)
     num_neighbours: int = 8  #: neighbours per frame, nearest camera centres first (0 = all frames)
+    min_agree_with_movers: int = 4  #: min_agree for clips with movers (masks stage, or a Dynamic pre-filter verdict)
+    movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
     min_valid_fraction: float = 0.05  #: clips with fewer valid pixels are rejected
 
     def __post_init__(self) -> None:
-        if self.rel_depth_tol <= 0 or self.reproj_tol <= 0 or self.min_agree < 1:
+        if self.rel_depth_tol <= 0 or self.reproj_tol <= 0 or self.min_agree < 1 or self.min_agree_with_movers < 1:
             raise ValueError("consistency: tolerances must be > 0 and min_agree >= 1")
         if not 0 <= self.min_valid_fraction <= 1:
             raise ValueError("consistency: min_valid_fraction must be in [0, 1]")
@@ -53,10 +56,18 @@ class Config(StageConfig):
         return ConsistencyOptions(self.rel_depth_tol, self.reproj_tol, self.min_agree, self.num_neighbours)
 
 
+def _has_movers(upstream: Mapping[str, Mapping[str, Any]], min_masked: float) -> bool:
+    """Whether the clip shows moving things: the masks stage masked at least ``min_masked`` of its
+    pixels, or the pre-filter called it Dynamic (only when those stages took part in the run)."""
+    masked = (upstream.get("masks") or {}).get("masked_fraction")
+    dynamics = (upstream.get("prefilter") or {}).get("scene_dynamics")
+    return bool((masked is not None and masked >= min_masked) or dynamics == "Dynamic")
+
+
 @register
 class ConsistencyStage(Stage):
     name = "consistency"
-    version = 1
+    version = 2
     requires = ("mvs",)
     optional = ("masks",)
     Config = Config
@@ -72,6 +83,11 @@ class ConsistencyStage(Stage):
         if "masks" in ctx.upstream_dirs:
             excluded = load_masks(ctx.upstream_dirs["masks"] / "masks", scene)
         opts = cfg.options()
+        movers = _has_movers(upstream, cfg.movers_min_masked)
+        if movers:
+            # Movers the masks missed (e.g. walking along the camera's path) can look static over a few
+            # nearby frames; where movers were seen at all, demand agreement from more frames.
+            opts = dataclasses.replace(opts, min_agree=max(opts.min_agree, cfg.min_agree_with_movers))
         neighbours = neighbours_by_distance(scene.cam_from_worlds, opts.num_neighbours)
         valid, counts = consistency_masks(
             scene.depths, scene.intrinsics, scene.cam_from_worlds, opts, excluded=excluded, neighbours=neighbours
@@ -87,6 +103,7 @@ class ConsistencyStage(Stage):
             "depth_fraction": float((scene.depths > 0).mean()),
             "min_agree": min(opts.min_agree, min(len(n) for n in neighbours)),
             "mean_neighbours": float(np.mean([len(n) for n in neighbours])),
+            "movers": movers,
         }
         depths = np.where(valid, scene.depths, 0).astype(np.float32)
         write_scene(ctx.artifact_dir / "scene", replace(scene, depths=depths, masks=valid))
