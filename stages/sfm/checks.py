@@ -196,11 +196,10 @@ def _adjusted_with_focal(rec: pycolmap.Reconstruction, factor: float) -> pycolma
 
 def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25) -> float:
     """min(median error at f / factor, at factor x f) / median error at f; see the module doc."""
+    floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
     base = float(np.median(observation_errors(_adjusted_with_focal(rec, 1.0))))
-    if not np.isfinite(base) or base <= 0:
-        return float("nan")
     off = [float(np.median(observation_errors(_adjusted_with_focal(rec, k)))) for k in (1 / factor, factor)]
-    return min(off) / base
+    return (min(off) + floor) / (base + floor)
 
 
 def homography_ratio(two_view: Sequence[dict]) -> float:
