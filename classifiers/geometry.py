@@ -1,4 +1,5 @@
-"""Camera helpers the feature code needs (``classifiers`` sits below ``stages`` and may not import it).
+"""Camera helpers the feature code needs; ``stages.common.geometry`` re-exports them (``classifiers`` sits
+below ``stages`` and may not import it).
 
 ``cam_from_world`` is (3, 4) or (N, 3, 4) [R | t], OpenCV axes (x right, y down, z forward); ``k`` is
 (3, 3) pixels with pixel centres at integer coordinates.

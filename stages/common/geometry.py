@@ -9,6 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
+# One implementation of these lives in ``classifiers`` (which may not import ``stages``); re-exported here.
+from classifiers.geometry import camera_centers, project, unproject_depth
+
+__all__ = [
+    "GL_TO_CV",
+    "angle_between_deg",
+    "camera_centers",
+    "invert_pose",
+    "project",
+    "relative_pose",
+    "rotation_angle_deg",
+    "scale_intrinsics",
+    "to_homogeneous",
+    "umeyama_sim3",
+    "unproject_depth",
+]
+
 #: Converts OpenGL/NeRF camera axes (x right, y up, z backward) to OpenCV axes and back.
 GL_TO_CV = np.diag([1.0, -1.0, -1.0])
 
@@ -29,11 +46,6 @@ def invert_pose(pose: np.ndarray) -> np.ndarray:
     t = pose[..., :3, 3:]
     rt = np.swapaxes(r, -1, -2)
     return np.concatenate([rt, -rt @ t], axis=-1)
-
-
-def camera_centers(cam_from_world: np.ndarray) -> np.ndarray:
-    """(N, 3, 4) -> (N, 3) camera centres in world coordinates."""
-    return invert_pose(cam_from_world)[..., :3, 3]
 
 
 def rotation_angle_deg(r: np.ndarray) -> np.ndarray:
@@ -71,28 +83,6 @@ def scale_intrinsics(k: np.ndarray, sx: float, sy: float | None = None) -> np.nd
     k[..., 0, 2] = (k[..., 0, 2] + 0.5) * sx - 0.5
     k[..., 1, 2] = (k[..., 1, 2] + 0.5) * sy - 0.5
     return k
-
-
-def project(k: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project (M, 3) world points; returns (M, 2) pixels and (M,) z-depth in the camera frame."""
-    pc = points_world @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-    z = pc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (pc[:, :2] / z[:, None]) @ k[:2, :2].T + k[:2, 2]
-    return uv, z
-
-
-def unproject_depth(k: np.ndarray, cam_from_world: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """Back-project an (H, W) z-depth map into world points, (H, W, 3); invalid (<= 0) pixels get NaN."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    kinv = np.linalg.inv(k)
-    rays = np.stack([u, v, np.ones_like(u)], axis=-1) @ kinv.T
-    pc = rays * depth[..., None]
-    world_from_cam = invert_pose(cam_from_world)
-    pw = pc @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-    pw[~(depth > 0)] = np.nan
-    return pw
 
 
 def umeyama_sim3(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
