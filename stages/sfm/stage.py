@@ -270,8 +270,7 @@ class SfmStage(Stage):
     ) -> dict[str, float]:
         cam = next(iter(rec.cameras.values()))
         consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches)
-        extra = {"focal_sensitivity": chk.focal_sensitivity(rec)} if focal_estimated else {}
-        return {
+        values = {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.fov_deg(cam),
             "focal_px": float(np.mean([cam.focal_length_x, cam.focal_length_y])),
@@ -279,5 +278,9 @@ class SfmStage(Stage):
             "median_parallax_deg": chk.median_parallax_deg(rec),
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
-            **extra,
         }
+        # the costliest check (three bundle adjustments) runs only when the others pass; it does not
+        # change how attempts rank, and a model failing another check is rejected anyway
+        if focal_estimated and chk.first_failure(values, self.config.thresholds()) is None:
+            values["focal_sensitivity"] = chk.focal_sensitivity(rec)
+        return values
