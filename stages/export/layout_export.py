@@ -24,7 +24,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from stages.common.layout import SEQUENCE_LIST_FILE, write_sequence_list
+from stages.common.layout import SEQUENCE_LIST_FILE, commit_dir, write_sequence_list
 
 log = logging.getLogger(__name__)
 
@@ -121,13 +121,7 @@ def staging_dir(root: Path) -> Path:
 def commit_scene(staged: Path, target: Path) -> None:
     """Rename a fully written scene directory into place, replacing an older export of the same clip.
     Call under :func:`export_lock`; readers see either the old or the new directory, never a mix."""
-    if target.exists():
-        old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
-        os.replace(target, old)
-        os.replace(staged, target)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(staged, target)
+    commit_dir(staged, target)
 
 
 def withdraw_scenes(root: Path, clip_ids: set[str]) -> list[str]:
@@ -155,7 +149,7 @@ def sweep_stale(root: Path, max_age_s: float = 86400.0) -> int:
     Call under :func:`export_lock`. Returns how many were removed."""
     now, n = time.time(), 0
     for p in root.glob(".*"):
-        stale = p.name.startswith(".staging-") or ".old-" in p.name
+        stale = p.name.startswith((".staging-", ".trash-")) or ".old-" in p.name
         if not stale:
             continue
         try:  # a worker outside the lock may rename its own staging directory meanwhile
