@@ -16,7 +16,7 @@ import functools
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -50,6 +50,8 @@ class PatchMatchOptions:
     fine_iterations: int = 1  #: red-black sweeps on the full-resolution level
     geom_passes: int = 1  #: geometric-consistency passes after the photometric one (0 = none)
     geom_iterations: int = 1  #: sweeps per geometric pass
+    fine_random_planes: bool = False  #: random-plane candidates also on the full-resolution level and the geometric
+    #: passes (measured on static-orbit: 0.6 % of pixels take one there, for 1/7 of the sweep's cost)
     top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
@@ -161,10 +163,10 @@ class _Frame:
         depth_range: tuple[float, float],
         iterations: int,
         gen: torch.Generator,
+        random_planes: bool = True,
     ) -> None:
         """``iterations`` red-black sweeps over this frame's (H*W,) depth / (H*W, 3) normal / cost, in place."""
-        opts = self.opts.propagation
-        opts = PropagationOptions(iterations, opts.depth_perturbation, opts.normal_perturbation, opts.max_normal_angle)
+        opts = replace(self.opts.propagation, iterations=iterations, random_planes=random_planes)
         patchmatch_sweeps(
             depth,
             normal,
@@ -238,7 +240,9 @@ def run_patchmatch(
             else:
                 depth, normal = _upsample(depth, normal, prev, fr.size)
             cost = fr.full_cost(depth, normal)
-            fr.sweep(depth, normal, cost, rng, opts.fine_iterations if li == 0 else opts.coarse_iterations, gen)
+            fine = li == 0 and len(pyr) > 1
+            iters = opts.fine_iterations if li == 0 else opts.coarse_iterations
+            fr.sweep(depth, normal, cost, rng, iters, gen, random_planes=not fine or opts.fine_random_planes)
             prev = fr.size
         depths[i], normals[i], costs[i] = depth, normal, cost
         log.debug("frame %d photometric: median cost %.3f", i, float(cost.median()))
@@ -257,7 +261,7 @@ def run_patchmatch(
             fr.geometric = True
             depth, normal = depths[i].clone(), normals[i].clone()
             cost = fr.full_cost(depth, normal)
-            fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen)
+            fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
             depths[i], normals[i], costs[i] = depth, normal, cost
     bad = costs > opts.max_cost
     if masks is not None:

@@ -4,7 +4,8 @@ One iteration updates the red pixels ((x + y) even), then the black ones. A pixe
 each of the four directions, the neighbour plane with the lowest current cost among the pixels at
 distance 1, 3 and 5 (all of the other colour: ACMH's adaptive checkerboard, simplified), transferred to
 this pixel's ray; then three refinement candidates (Schönberger et al. 2016): perturbed depth, perturbed
-normal, and a fresh random plane. A candidate replaces the current plane when its multi-view cost is
+normal, and a fresh random plane (optional: once a coarser level has initialised the planes, under 1 % of
+pixels take it). A candidate replaces the current plane when its multi-view cost is
 lower. Perturbations shrink every iteration.
 """
 
@@ -28,6 +29,7 @@ class PropagationOptions:
     depth_perturbation: float = 0.2  #: first relative inverse-depth perturbation; halves every sweep
     normal_perturbation: float = 0.5  #: first normal perturbation (radians, roughly); halves every sweep
     max_normal_angle: float = 75.0  #: random normals lie within this angle of the viewing ray, degrees
+    random_planes: bool = True  #: propose a fresh random plane per pixel (useful on coarse levels only)
 
 
 def checkerboard(h: int, w: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -138,8 +140,9 @@ def patchmatch_sweeps(
             noise = torch.randn(m, 3, device=depth.device, generator=gen) * opts.normal_perturbation * scale
             cand_d.append(d0)
             cand_n.append(face_camera(n0 + noise, ray))
-            cand_d.append(random_depths(m, d_min, d_max, gen, depth.device))
-            cand_n.append(random_normals(ray, opts.max_normal_angle, gen))
+            if opts.random_planes:
+                cand_d.append(random_depths(m, d_min, d_max, gen, depth.device))
+                cand_n.append(random_normals(ray, opts.max_normal_angle, gen))
             cur_d, cur_n, cur_c = d0.clone(), n0.clone(), cost[pix].clone()
             for cd, cn in zip(cand_d, cand_n, strict=True):
                 inr = (cd >= d_min) & (cd <= d_max)

@@ -58,6 +58,7 @@ class Config(StageConfig):
     fine_iterations: int = 1  #: sweeps at full resolution
     geom_passes: int = 1  #: geometric-consistency passes (0 = photometric only)
     geom_iterations: int = 1  #: sweeps per geometric pass
+    fine_random_planes: bool = False  #: random-plane candidates on the full-resolution level too (COLMAP's way)
     window_radius: int = 4  #: patch half size, pixels
     window_step: int = 2  #: stride between patch samples, pixels
     sigma_color: float = 0.08  #: bilateral colour sigma (intensity in [0, 1]); lower keeps depth edges sharp
@@ -98,6 +99,7 @@ class Config(StageConfig):
             fine_iterations=self.fine_iterations,
             geom_passes=self.geom_passes,
             geom_iterations=self.geom_iterations,
+            fine_random_planes=self.fine_random_planes,
             top_k=self.top_k,
             max_cost=self.max_cost,
             seed=self.seed,
@@ -164,7 +166,7 @@ def _write_dense(d: Path, names: list[str], normals: np.ndarray, costs: np.ndarr
 @register
 class MVSStage(Stage):
     name = "mvs"
-    version = 1
+    version = 2
     requires = ("sfm",)
     optional = ("masks",)
     Config = Config
