@@ -194,9 +194,27 @@ def _adjusted_with_focal(rec: pycolmap.Reconstruction, factor: float) -> pycolma
     return out
 
 
-def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25) -> float:
-    """min(median error at f / factor, at factor x f) / median error at f; see the module doc."""
+def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Reconstruction:
+    """``rec`` itself when it has at most ``max_points`` 3D points, else a copy keeping an even spread of
+    them (evenly spaced point ids, deterministic); cameras and poses are unchanged."""
+    ids = sorted(rec.point3D_ids())
+    if len(ids) <= max_points:
+        return rec
+    keep = {ids[i] for i in np.linspace(0, len(ids) - 1, max_points).round().astype(int)}
+    out = pycolmap.Reconstruction(rec)
+    for pid in ids:
+        if pid not in keep:
+            out.delete_point3D(pid)
+    return out
+
+
+def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 3000) -> float:
+    """min(median error at f / factor, at factor x f) / median error at f; see the module doc.
+
+    The three bundle adjustments run on at most ``max_points`` of the model's points (a median over
+    thousands of observations does not need them all; fox: 1.2 s -> 0.3 s per adjustment)."""
     floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
+    rec = subsampled(rec, max_points)
     base = float(np.median(observation_errors(_adjusted_with_focal(rec, 1.0))))
     off = [float(np.median(observation_errors(_adjusted_with_focal(rec, k)))) for k in (1 / factor, factor)]
     return (min(off) + floor) / (base + floor)

@@ -114,7 +114,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 3
+    version = 4
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
