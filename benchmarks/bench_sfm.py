@@ -9,7 +9,7 @@ For each clip, ingest runs once (defaults); then, on its frames:
 Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures).
 ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
-Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json]
+Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
 Clip names: synthetic presets (rendered into a temp dir) or shared-data cases.
 """
 
@@ -226,14 +226,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scaling", action="store_true")
     ap.add_argument("--skip-baselines", action="store_true")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--keep", type=Path, default=None, help="work in this directory and keep it (default: a temp dir)")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=JSON", help="override one of our settings")
     args = ap.parse_args(argv)
+    overrides: dict[str, dict] = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        stage, _, field = key.partition(".")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = value
+        overrides.setdefault(stage, {})[field] = parsed
     from annotate.gt import ReaderOptions, read_gt
     from annotate.synth.writer import synth_clip
     from stages.common.layout import read_scene
 
     results: dict[str, object] = {"clips": []}
     with tempfile.TemporaryDirectory(prefix="bench-sfm-") as t:
-        tmp = Path(t)
+        tmp = Path(t) if args.keep is None else args.keep
+        tmp.mkdir(parents=True, exist_ok=True)
         for name in [c for c in args.clips.split(",") if c]:
             if name in REAL:
                 folder, cfg = REAL[name]
@@ -245,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                 paths = synth_clip(tmp / "synth", name, seed=0)
                 src, cfg = paths.video, {}
                 gt = read_scene(paths.gt, load_images=False, load_depths=False)
+            cfg = {k: {**cfg.get(k, {}), **overrides.get(k, {})} for k in {*cfg, *overrides}}
             r = bench_clip(name, src, gt, cfg, tmp, not args.skip_baselines)
             results["clips"].append(r)
             if not args.json:
