@@ -118,8 +118,8 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
 @pytest.mark.slow
 @pytest.mark.xfail(
     reason="issue 6 target not met: the capsule 'people' of dynamic-people move mostly along the epipolar "
-    "lines of the sideways camera; their moving share (~0.017) sits just under dynamic_min_fraction (0.02) "
-    "and flips with small differences between encodes of the same frames",
+    "lines of the sideways camera; in the lossless render their moving share is 0.0255, Dynamic but without "
+    "the 1.5x margin over dynamic_min_fraction (0.02) this test asks for",
     strict=False,
 )
 def test_dynamic_people_reads_dynamic(suite_run):

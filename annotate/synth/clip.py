@@ -23,7 +23,7 @@ from stages.common.layout import Scene
 logger = logging.getLogger(__name__)
 
 #: Bump when rendering changes so that cached clips are re-rendered.
-SYNTH_VERSION = 1
+SYNTH_VERSION = 2  # 2: lossless video (reproducible decoded frames)
 DEFAULT_SIZE = (320, 240)
 
 

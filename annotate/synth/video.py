@@ -1,9 +1,13 @@
 """Encode frames to an mp4 with PyAV (H.264 via libx264 when this build has it, else MPEG-4 part 2).
 
-Measured here (PyAV 18.1.1's libx264, threads=1): identical frames encoded inside a process that has
-run Open3D's ray caster gave different bytes from run to run, while a fresh process always gave the
-same bytes. :func:`encode_png_dir` therefore encodes in a fresh interpreter, which makes the mp4 a
-pure function of the lossless frames (the pipeline hashes video content into clip ids).
+The default is lossless H.264 (``crf=0``: exact in YUV 4:2:0; RGB differs from the PNG frames only by
+the chroma subsampling). Lossy libx264 output was not reproducible here: the same PNG frames gave
+different bytes, and decoded frames up to 38 grey levels apart, depending on the process's CPU affinity
+and what it had loaded before (Open3D's ray caster, OpenCV's bundled FFmpeg), even at ``threads=1``;
+borderline test figures moved with it. A lossless stream decodes to the same frames whatever bitstream
+the encoder chose, so every render of a preset feeds the pipeline identical pixels. :func:`encode_png_dir`
+still encodes in a fresh interpreter, which keeps the bytes (and so the content-hashed clip ids) stable
+in the common case.
 """
 
 from __future__ import annotations
@@ -33,10 +37,10 @@ def pick_codec() -> str:
         return "mpeg4"
 
 
-def encode_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 12) -> str:
+def encode_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 0) -> str:
     """Write (H, W, 3) uint8 RGB frames (even H and W) to ``path`` as yuv420p at ``fps``. Every frame
-    becomes exactly one decoded frame, in order. Returns the codec used. Not atomic: write to a temp
-    path and rename."""
+    becomes exactly one decoded frame, in order. ``crf``: libx264 quality, 0 = lossless (the MPEG-4
+    fallback is always lossy). Returns the codec used. Not atomic: write to a temp path and rename."""
     codec = pick_codec()
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), mode="w") as container:
@@ -69,7 +73,7 @@ def decode_frames(path: str | Path) -> np.ndarray:
         return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
 
 
-def encode_png_dir(frames_dir: str | Path, path: str | Path, fps: float, crf: int = 12) -> str:
+def encode_png_dir(frames_dir: str | Path, path: str | Path, fps: float, crf: int = 0) -> str:
     """Encode the ``*.png`` frames of ``frames_dir`` (file-name order) to ``path`` in a fresh Python
     process (see the module docstring). Returns the codec used; RuntimeError if encoding failed."""
     root = Path(__file__).resolve().parents[2]
@@ -100,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("frames_dir", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--fps", type=float, required=True)
-    ap.add_argument("--crf", type=int, default=12)
+    ap.add_argument("--crf", type=int, default=0)
     args = ap.parse_args(argv)
     files = sorted(args.frames_dir.glob("*.png"))
     if not files:
