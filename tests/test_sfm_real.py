@@ -187,6 +187,26 @@ def test_dynamic_people_with_gt_masks(synth, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not REAL_MASKS, reason="needs the real masks stage")
+def test_dynamic_people_with_motion_masks_is_accurate_or_rejected(synth, tmp_path):
+    """The default pipeline's view of dynamic-people: motion masks that miss most movers. In the lossless
+    render the incremental model then had every rotation right but translation directions 5-45 deg off
+    (AUC@3 39.5) while passing every check at the 25 deg pair-consistency bound; with movers seen, the
+    bound is 10 deg. Whatever the model, it must be accurate or rejected, never exported bent."""
+    from stages.common.layout import read_scene
+
+    rows = run_case(tmp_path / "w", synth / "videos" / "dynamic-people.mp4", {}, "ingest,masks,matches,sfm")
+    (row,) = rows["sfm"]
+    assert rows["masks"][0]["masked_fraction"] >= 0.005 and row["movers"] is True
+    if row["status"] == "ok":
+        gt = read_scene(synth / "gt" / "dynamic-people", load_images=False, load_depths=False)
+        m = score(tmp_path / "w", row, gt)
+        assert m.auc3 >= 80 and m.auc30 >= 95, (m.auc3, m.auc30)
+    else:
+        assert row["status"] == "rejected" and row["failed_check"] is not None, (row["status"], row["error"])
+
+
+@pytest.mark.slow
 def test_shuffled_repetitive_clip_is_not_accepted_with_wrong_poses(synth, tmp_path):
     """Frames of the repetitive preset in a shuffled order, given as an ordered folder: the model that comes out
     must be rejected by a check unless its poses are right."""

@@ -23,6 +23,7 @@ import numpy as np
 from manifests.schemas.consistency import CONSISTENCY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.layout import read_scene, write_scene
+from stages.common.movers import has_movers
 from stages.consistency.check import ConsistencyOptions, consistency_masks, neighbours_by_distance
 from stages.mvs.stage import load_masks
 from stages.registry import register
@@ -56,14 +57,6 @@ class Config(StageConfig):
         return ConsistencyOptions(self.rel_depth_tol, self.reproj_tol, self.min_agree, self.num_neighbours)
 
 
-def _has_movers(upstream: Mapping[str, Mapping[str, Any]], min_masked: float) -> bool:
-    """Whether the clip shows moving things: the masks stage masked at least ``min_masked`` of its
-    pixels, or the pre-filter called it Dynamic (only when those stages took part in the run)."""
-    masked = (upstream.get("masks") or {}).get("masked_fraction")
-    dynamics = (upstream.get("prefilter") or {}).get("scene_dynamics")
-    return bool((masked is not None and masked >= min_masked) or dynamics == "Dynamic")
-
-
 @register
 class ConsistencyStage(Stage):
     name = "consistency"
@@ -83,7 +76,7 @@ class ConsistencyStage(Stage):
         if "masks" in ctx.upstream_dirs:
             excluded = load_masks(ctx.upstream_dirs["masks"] / "masks", scene)
         opts = cfg.options()
-        movers = _has_movers(upstream, cfg.movers_min_masked)
+        movers = has_movers(upstream, cfg.movers_min_masked)
         if movers:
             # Movers the masks missed (e.g. walking along the camera's path) can look static over a few
             # nearby frames; where movers were seen at all, demand agreement from more frames.

@@ -65,7 +65,7 @@ class Config(StageConfig):
     cut_reject_folders: bool = False  #: image folders: reject on cuts too (a folder may be a sparse photo set)
     cut_min_inliers: int = 30  #: image folders: a candidate cut is kept when fewer SIFT/F inliers link its frames
     screen_min_flat: float = 0.5  #: screen recording: at least this share of pixels exactly flat ...
-    screen_max_palette: int = 150  #: ... and at most this many colours cover 99 % of pixels (terminal 18, flat-shaded room 389+)
+    screen_max_palette: int = 150  #: ... and at most this many colours cover 99 % of pixels (terminal: 18)
     blur_max_ratio: float = 0.5  #: severe motion blur: gradient ratio along/across motion below this
     blur_min_frames: int = 3  #: ... over at least this many moving frames
     blur_min_motion_px: float = 2.0  #: a frame counts as moving when its median flow exceeds this (work_side px)

@@ -22,6 +22,7 @@ import pycolmap
 
 from manifests.schemas.sfm import SFM
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.common.movers import has_movers
 from stages.matches.io import read_matches
 from stages.registry import register
 from stages.sfm import checks as chk
@@ -65,6 +66,9 @@ class Config(StageConfig):
     min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
     max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
     min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
+    pair_max_dir_err_deg: float = 25.0  #: pair consistency: two-view vs model translation direction, degrees
+    pair_max_dir_err_movers_deg: float = 10.0  #: ... for clips with movers (masks stage or a Dynamic pre-filter)
+    movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
@@ -175,10 +179,22 @@ class SfmStage(Stage):
             cfg.init == "auto" and cfg.initialiser != "none" and best_inliers < cfg.init_min_inliers
         )
         frames_dir = ingest_dir / "frames"
+        # Movers the masks missed can bend the camera path while every other check passes (the lossless
+        # dynamic-people render: AUC@3 39.5, rotations right, translation directions 5-45 deg off);
+        # with movers about, the model's translations must agree more closely with the two-view ones.
+        movers = has_movers(upstream, cfg.movers_min_masked)
+        dir_err = cfg.pair_max_dir_err_movers_deg if movers else cfg.pair_max_dir_err_deg
         best: _Attempt | None = None
         if not use_ff:
             best = self._attempt(
-                cfg.mapper, run_mapper(db, frames_dir, params, log_path), n, image_ids, data, k_known is None, log_path
+                cfg.mapper,
+                run_mapper(db, frames_dir, params, log_path),
+                n,
+                image_ids,
+                data,
+                k_known is None,
+                log_path,
+                dir_err,
             )
             if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
                 # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
@@ -192,6 +208,7 @@ class SfmStage(Stage):
                     data,
                     k_known is None,
                     log_path,
+                    dir_err,
                 )
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
@@ -206,7 +223,15 @@ class SfmStage(Stage):
                 init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
             best = self._attempt(
-                "reference-poses", [rec], n, image_ids, data, k_known is None, log_path, f"feed-forward:{init.backend}"
+                "reference-poses",
+                [rec],
+                n,
+                image_ids,
+                data,
+                k_known is None,
+                log_path,
+                dir_err,
+                f"feed-forward:{init.backend}",
             )
         assert best is not None
         rec = best.rec
@@ -216,6 +241,7 @@ class SfmStage(Stage):
             "n_frames": n,
             "n_models": best.n_models,
             "intrinsics_source": "reference" if k_known is not None else "estimated",
+            "movers": movers,
             "mapper_seconds": time.perf_counter() - t,
         }
         if rec is None:
@@ -256,20 +282,27 @@ class SfmStage(Stage):
         data: Any,
         focal_estimated: bool,
         log_path: Path,
+        max_dir_err: float,
         init: str = "essential",
     ) -> _Attempt:
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
         with colmap_log(log_path):  # the focal-sensitivity bundle adjustments log through glog
-            values = self._measure(rec, n, image_ids, data, focal_estimated)
+            values = self._measure(rec, n, image_ids, data, focal_estimated, max_dir_err)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
     def _measure(
-        self, rec: pycolmap.Reconstruction, n: int, image_ids: list[int], data: Any, focal_estimated: bool
+        self,
+        rec: pycolmap.Reconstruction,
+        n: int,
+        image_ids: list[int],
+        data: Any,
+        focal_estimated: bool,
+        max_dir_err: float,
     ) -> dict[str, float]:
         cam = next(iter(rec.cameras.values()))
-        consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches)
+        consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches, max_dir_err=max_dir_err)
         values = {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.fov_deg(cam),
