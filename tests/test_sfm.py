@@ -172,14 +172,14 @@ def test_reference_initialiser_matches_frames_and_scales_intrinsics(tmp_path):
         }
         for q, s in enumerate([2, 0, 7])
     ]
-    init = ReferenceInitialiser(tmp_path).initialise("/data/fountain/images", frames)
+    init = ReferenceInitialiser(tmp_path).initialise(str(tmp_path / "sources" / "fountain" / "images"), frames)
     assert init.known.tolist() == [True, True, False]
     assert np.allclose(init.cam_from_worlds[0], ref.cam_from_worlds[2])
     assert np.allclose(init.intrinsics[1], scale_intrinsics(ref.intrinsics[0], 0.5))
     assert init.intrinsics[1][0, 2] == pytest.approx((399.5 + 0.5) * 0.5 - 0.5)
     assert find_reference_scene(tmp_path / "fountain", "anything") == tmp_path / "fountain"
     with pytest.raises(InitialiserError, match="no reference scene"):
-        ReferenceInitialiser(tmp_path).initialise("/data/other/clip.mp4", frames)
+        ReferenceInitialiser(tmp_path).initialise(str(tmp_path / "sources" / "other" / "clip.mp4"), frames)
 
 
 def test_export_intrinsics_use_integer_pixel_centres():
