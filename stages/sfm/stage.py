@@ -184,32 +184,18 @@ class SfmStage(Stage):
         # with movers about, the model's translations must agree more closely with the two-view ones.
         movers = has_movers(upstream, cfg.movers_min_masked)
         dir_err = cfg.pair_max_dir_err_movers_deg if movers else cfg.pair_max_dir_err_deg
+
+        def attempt(mapper: str, models: list[pycolmap.Reconstruction], init: str = "essential") -> _Attempt:
+            return self._attempt(mapper, models, n, image_ids, data, k_known is None, log_path, dir_err, init)
+
         best: _Attempt | None = None
         if not use_ff:
-            best = self._attempt(
-                cfg.mapper,
-                run_mapper(db, frames_dir, params, log_path),
-                n,
-                image_ids,
-                data,
-                k_known is None,
-                log_path,
-                dir_err,
-            )
+            best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path))
             if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
                 # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
                 # second opinion from the other mapper; the better-ranked attempt is kept.
                 alt_params = replace(params, kind=cfg.fallback_mapper)
-                alt = self._attempt(
-                    cfg.fallback_mapper,
-                    run_mapper(db, frames_dir, alt_params, log_path),
-                    n,
-                    image_ids,
-                    data,
-                    k_known is None,
-                    log_path,
-                    dir_err,
-                )
+                alt = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
                 )
@@ -222,17 +208,7 @@ class SfmStage(Stage):
             rec = reconstruct_from_poses(
                 init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
-            best = self._attempt(
-                "reference-poses",
-                [rec],
-                n,
-                image_ids,
-                data,
-                k_known is None,
-                log_path,
-                dir_err,
-                f"feed-forward:{init.backend}",
-            )
+            best = attempt("reference-poses", [rec], f"feed-forward:{init.backend}")
         assert best is not None
         rec = best.rec
         columns: dict[str, Any] = {
