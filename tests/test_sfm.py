@@ -250,7 +250,11 @@ def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
         m, _ = _eval(w, row, synth / "gt" / "static-wide")
         assert m.auc30 >= 90
     else:
-        assert row["failed_check"] in ("registered_ratio", "pair_consistency", "mean_reprojection_error")
+        # which check fires depends on which mapper's model ranks first, and the 2-thread mappers are not
+        # bit-reproducible: seen are registered_ratio, pair_consistency and (global model) distortion_ratio
+        assert row["failed_check"] in (
+            "registered_ratio", "pair_consistency", "mean_reprojection_error", "distortion_ratio"
+        ), row["reason"]  # fmt: skip
 
 
 def test_rotation_only_clip_is_rejected_by_a_check(synth, tmp_path):

@@ -158,11 +158,12 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
         assert score(tmp_path / "w", row, gt).auc3 >= 80
         return
     assert row["status"] == "rejected", (row["status"], row["error"])
-    if row["registered_ratio"] == 1.0:  # a complete model: only the focal check can stand between it and export
-        assert row["failed_check"] == "focal_sensitivity", row["reason"]
+    if row["failed_check"] == "focal_sensitivity":  # a complete, self-consistent model with an arbitrary focal
         assert row["focal_sensitivity"] < 1.05  # clearly unobservable, not a borderline call
-    else:  # the mappers gave up (the lossless render: 2 of 24 frames registered) -- also a rejection
-        assert row["failed_check"] == "registered_ratio" and row["registered_ratio"] < 0.995, row["reason"]
+    elif row["failed_check"] == "registered_ratio":  # the mappers gave up (lossless render: 2 of 24 frames)
+        assert row["registered_ratio"] < 0.995, row["reason"]
+    else:  # the 2-thread mappers are not bit-reproducible; another model may fail another check first
+        assert row["failed_check"] in ("pair_consistency", "mean_reprojection_error", "distortion_ratio"), row["reason"]
 
 
 @pytest.mark.slow
