@@ -66,6 +66,44 @@ def test_klt_tracks_a_translating_texture_and_reseeds():
     assert min(len(k) for k in out.keypoints) > 250
 
 
+def _follow(out: klt.BackendOutput, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) positions of the KLT tracks that live from frame 0 to frame n - 1."""
+    idx = np.arange(len(out.keypoints[0]))
+    start = out.keypoints[0].copy()
+    for f in range(1, n):
+        lut = dict(out.matches[(f - 1, f)].tolist())
+        keep = [k for k, i in enumerate(idx) if i in lut]
+        idx, start = np.array([lut[idx[k]] for k in keep]), start[keep]
+    return start, out.keypoints[n - 1][idx]
+
+
+def test_klt_anchor_realignment_keeps_long_tracks_on_the_true_motion():
+    # 30 noisy frames of a texture drifting 0.37 px right and 0.21 px down per frame: after 29 steps a
+    # chained tracker's sub-pixel errors add up; re-aligning against the first frame keeps each point on it
+    rng = np.random.default_rng(5)
+    base = cv2.normalize(
+        cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.float32), (0, 0), 2.0), None, 0, 255, cv2.NORM_MINMAX
+    )
+    shift, n = np.array([0.37, 0.21]), 30
+    grays = [
+        (
+            cv2.warpAffine(base, np.float32([[1, 0, k * shift[0]], [0, 1, k * shift[1]]]), (320, 240))
+            + rng.normal(0, 4, base.shape)
+        )
+        .clip(0, 255)
+        .astype(np.uint8)
+        for k in range(n)
+    ]
+    p90 = {}
+    for a in (0.0, 0.5):
+        out = klt.track(grays, klt.KltParams(max_corners=300, anchor_threshold=a))
+        start, end = _follow(out, n)
+        assert len(start) > 250  # realignment ends almost no track on a clean translation
+        p90[a] = float(np.percentile(np.linalg.norm(end - (start + (n - 1) * shift), axis=1), 90))
+    assert p90[0.5] < 0.07  # pixels, after 29 frames (0.059 measured; 0.084 without realignment)
+    assert p90[0.5] < p90[0.0] - 0.01
+
+
 def test_klt_drops_points_inside_masks():
     base = _texture(seed=4)
     grays = [base, np.roll(base, 1, axis=1)]
@@ -243,3 +281,21 @@ def test_stage_config_rejects_unknown_backend():
 
     with pytest.raises(ConfigError, match="backends"):
         Config.from_dict({"backends": ["sift", "orb"]})
+
+
+def test_threaded_detection_and_verification_give_the_serial_result(synth_root, tmp_path):
+    video = synth_root / "videos" / "static-orbit.mp4"
+    out = {}
+    for threads in (1, 2):
+        w = tmp_path / f"w{threads}"
+        _, rows = run_stages(w, [video], "ingest,matches", {"matches": {"threads": threads}})
+        (row,) = rows["matches"]
+        assert row["status"] == "ok", row["error"]
+        out[threads] = read_matches(w / row["artifact_dir"])
+    a, b = out[1], out[2]
+    assert set(a.matches) == set(b.matches) and len(a.matches) >= 11
+    for p, m in a.matches.items():
+        np.testing.assert_array_equal(m, b.matches[p])
+    for ka, kb in zip(a.keypoints, b.keypoints, strict=True):
+        np.testing.assert_array_equal(ka, kb)
+    assert [t["inliers"] for t in a.two_view] == [t["inliers"] for t in b.two_view]

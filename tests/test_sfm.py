@@ -20,6 +20,7 @@ from stages.sfm.database import build_database, make_camera
 from stages.sfm.export import pinhole_ours
 from stages.sfm.init import InitialiserError, ReferenceInitialiser, find_reference_scene
 from stages.sfm.mapper import MapperParams, run_mapper
+from stages.sfm.stage import MAPPER_CHECKS
 
 
 def _synthetic(n_frames: int = 8, n_points: int = 400, noise_px: float = 0.0, seed: int = 0):
@@ -102,6 +103,33 @@ def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path
     assert sub.num_reg_images() == rec.num_reg_images()
     assert checks.focal_sensitivity(rec, max_points=n // 3) == pytest.approx(full, rel=0.05)
     assert checks.subsampled(rec, n) is rec
+
+
+def test_mapper_agreement_is_one_for_the_same_poses_and_drops_with_a_bent_path():
+    gt, _, _ = _synthetic(n_frames=8)
+    assert checks.mapper_agreement(gt, pycolmap.Reconstruction(gt)) == 1.0
+    # a similarity transform of the whole model changes no relative pose
+    moved = pycolmap.Reconstruction(gt)
+    moved.transform(
+        pycolmap.Sim3d(
+            2.5,
+            pycolmap.Rotation3d(np.array([0.1, 0.2, 0.3, 1.0]) / np.linalg.norm([0.1, 0.2, 0.3, 1.0])),
+            [1.0, -2.0, 0.5],
+        )
+    )
+    assert checks.mapper_agreement(gt, moved) == pytest.approx(1.0)
+    # bend the path: the last 4 of 8 frames turn 10 degrees about their own centres
+    bent = pycolmap.Reconstruction(gt)
+    turn = pycolmap.Rotation3d(np.array([0.0, np.sin(np.radians(5)), 0.0, np.cos(np.radians(5))]))
+    for iid in sorted(bent.images)[4:]:
+        frame = bent.frames[bent.images[iid].frame_id]
+        pose = frame.rig_from_world
+        frame.rig_from_world = pycolmap.Rigid3d(turn * pose.rotation, turn * pose.translation)
+    # the 4 x 4 pairs across the bend disagree in rotation by 10 degrees; within the turned half each
+    # baseline, seen from the turned cameras, points 10 degrees off: only the 6 pairs of the first half agree
+    assert checks.mapper_agreement(gt, bent) == pytest.approx(6 / 28)
+    assert checks.mapper_agreement(gt, bent, max_err_deg=25.0) == 1.0  # every error is below 2 x 10 degrees
+    assert checks.mapper_agreement(gt, None) == 0.0
 
 
 def test_fov_and_distortion_ratio_match_their_definitions():
@@ -252,9 +280,7 @@ def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
     else:
         # which check fires depends on which mapper's model ranks first, and the 2-thread mappers are not
         # bit-reproducible: seen are registered_ratio, pair_consistency and (global model) distortion_ratio
-        assert row["failed_check"] in (
-            "registered_ratio", "pair_consistency", "mean_reprojection_error", "distortion_ratio"
-        ), row["reason"]  # fmt: skip
+        assert row["failed_check"] in MAPPER_CHECKS, row["reason"]
 
 
 def test_rotation_only_clip_is_rejected_by_a_check(synth, tmp_path):

@@ -19,6 +19,7 @@ import pytest
 
 from stages.base import Stage, StageConfig, StageResult
 from stages.registry import register
+from stages.sfm.stage import MAPPER_CHECKS
 
 REAL_MASKS = importlib.util.find_spec("stages.masks.stage") is not None
 
@@ -162,8 +163,10 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
         assert row["focal_sensitivity"] < 1.05  # clearly unobservable, not a borderline call
     elif row["failed_check"] == "registered_ratio":  # the mappers gave up (lossless render: 2 of 24 frames)
         assert row["registered_ratio"] < 0.995, row["reason"]
+    elif row["failed_check"] == "fov_deg":  # the same arbitrary focal, this time beyond the FoV bounds
+        assert not 30.0 <= row["fov_deg"] <= 120.0, row["reason"]
     else:  # the 2-thread mappers are not bit-reproducible; another model may fail another check first
-        assert row["failed_check"] in ("pair_consistency", "mean_reprojection_error", "distortion_ratio"), row["reason"]
+        assert row["failed_check"] in MAPPER_CHECKS, row["reason"]
 
 
 @pytest.mark.slow

@@ -1,6 +1,12 @@
 """KLT backend (OpenCV pyramidal Lucas-Kanade) for videos: tracks corners frame to frame with a
 forward-backward check and re-seeds new corners where tracks are sparse.
 
+Frame-to-frame tracking drifts: each step's sub-pixel error adds up along a track, and COLMAP, which chains
+the (f, f+1) matches into one track, then triangulates a point from observations that wander. Each tracked
+position is therefore re-aligned against the track's first frame (its anchor: LK from the anchor patch,
+started at the chained position, fine pyramid levels only); a track whose anchor alignment fails or moves
+the point by more than ``anchor_threshold`` px ends there (fox: AUC@3 96.6 -> see the README).
+
 Every track that survives from frame f to f+1 contributes a match (f, f+1); COLMAP chains them into long tracks.
 """
 
@@ -18,7 +24,8 @@ from stages.matches.features import BackendOutput, Pair
 @dataclass(frozen=True)
 class KltParams:
     """Tracker settings: ``max_corners`` per frame, ``min_distance`` between corners (px), ``fb_threshold``
-    (px) for the forward-backward round trip, LK ``window`` (px) and pyramid ``levels``."""
+    (px) for the forward-backward round trip, LK ``window`` (px) and pyramid ``levels``; ``anchor_threshold``
+    (px): largest correction of the re-alignment against the track's first frame (0 = no re-alignment)."""
 
     max_corners: int = 1500
     min_distance: int = 8
@@ -26,6 +33,7 @@ class KltParams:
     window: int = 21
     levels: int = 3
     quality: float = 0.005
+    anchor_threshold: float = 0.5
 
 
 def _seed(gray: np.ndarray, existing: np.ndarray, params: KltParams, mask: np.ndarray | None) -> np.ndarray:
@@ -56,6 +64,10 @@ def track(
     keypoints: list[np.ndarray] = []
     matches: dict[Pair, np.ndarray] = {}
     cur = _seed(grays[0], np.zeros((0, 2), np.float32), params, masks[0])
+    # per current point (LK convention, pixel centres at integers): the frame it was seeded in and its
+    # position there
+    anchor_frame = np.zeros(len(cur), np.int64)
+    anchor_xy = cur.reshape(-1, 2).copy()
     for f in range(n):
         if f > 0:
             prev = keypoints[f - 1]
@@ -65,6 +77,8 @@ def track(
                 fb = np.linalg.norm(back - (prev - 0.5), axis=1)
                 h, w = grays[f].shape
                 ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (fb < params.fb_threshold)
+                if params.anchor_threshold > 0:
+                    nxt, ok = _realign(grays, f, nxt, ok, anchor_frame, anchor_xy, params, lk)
                 ok &= (nxt[:, 0] >= 0) & (nxt[:, 1] >= 0) & (nxt[:, 0] < w - 1) & (nxt[:, 1] < h - 1)
                 if masks[f] is not None:
                     u = np.clip(nxt[:, 0].astype(np.int64), 0, w - 1)
@@ -74,9 +88,42 @@ def track(
                 tracked = nxt[idx].astype(np.float32)
                 matches[(f - 1, f)] = np.stack([idx, np.arange(len(idx))], axis=1).astype(np.int32)
             else:
+                idx = np.zeros(0, np.int64)
                 tracked = np.zeros((0, 2), np.float32)
-            cur = np.concatenate([tracked, _seed(grays[f], tracked, params, masks[f])])
+            seeds = _seed(grays[f], tracked, params, masks[f])
+            cur = np.concatenate([tracked, seeds])
+            anchor_frame = np.concatenate([anchor_frame[idx], np.full(len(seeds), f)])
+            anchor_xy = np.concatenate([anchor_xy[idx], seeds]).astype(np.float32)
         else:
             cur = cur.reshape(-1, 2)
         keypoints.append((cur + 0.5).astype(np.float32))
     return BackendOutput("klt", keypoints, matches)
+
+
+def _realign(
+    grays: Sequence[np.ndarray],
+    f: int,
+    nxt: np.ndarray,
+    ok: np.ndarray,
+    anchor_frame: np.ndarray,
+    anchor_xy: np.ndarray,
+    params: KltParams,
+    lk: dict,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-align the (K, 2) chained positions ``nxt`` in frame ``f`` against each track's anchor frame (tracks
+    seeded in f - 1 are already aligned to theirs). Returns the corrected positions and the updated ``ok``."""
+    nxt = nxt.copy()
+    ok = ok.copy()
+    fine = {**lk, "maxLevel": 1, "flags": cv2.OPTFLOW_USE_INITIAL_FLOW}
+    for a in np.unique(anchor_frame[ok]):
+        if a >= f - 1:
+            continue
+        sel = np.nonzero(ok & (anchor_frame == a))[0]
+        guess = nxt[sel].reshape(-1, 1, 2).astype(np.float32).copy()
+        src = anchor_xy[sel].reshape(-1, 1, 2).astype(np.float32)
+        ref, st, _ = cv2.calcOpticalFlowPyrLK(grays[a], grays[f], src, guess, **fine)
+        ref = ref.reshape(-1, 2)
+        good = (st[:, 0] == 1) & (np.linalg.norm(ref - nxt[sel], axis=1) < params.anchor_threshold)
+        nxt[sel[good]] = ref[good]
+        ok[sel[~good]] = False
+    return nxt, ok

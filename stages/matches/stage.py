@@ -12,7 +12,8 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -57,6 +58,8 @@ class Config(StageConfig):
     klt_max_corners: int = 1000  #: KLT corners kept per frame
     klt_min_distance: int = 10  #: pixels between KLT corners
     klt_fb_threshold: float = 1.0  #: forward-backward round-trip error (px) above which a KLT track ends
+    klt_anchor_threshold: float = 0.5  #: largest re-alignment (px) of a KLT point against its track's first frame
+    #: (drift correction; a larger correction ends the track; 0 = off)
     verify_max_error: float = 1.5  #: epipolar threshold of the USAC fundamental matrix, pixels
     verify_min_inliers: int = 20  #: a pair with fewer inliers is dropped
     verify_mode: Literal["joint", "anchored"] = "joint"  #: joint: one F for all backends' matches; anchored: descriptor
@@ -66,6 +69,7 @@ class Config(StageConfig):
     lightglue_features: Literal["disk", "sift"] = "disk"  #: features LightGlue matches
     lightglue_weights: str | None = None  #: local path of the LightGlue state dict (required for lightglue)
     lightglue_detector_weights: str | None = None  #: local path of the DISK state dict (features = disk)
+    threads: int = 2  #: threads for SIFT detection and verification (OpenCV releases the GIL)
 
     def __post_init__(self) -> None:
         unknown = [b for b in self.backends if b not in BACKENDS]
@@ -73,6 +77,22 @@ class Config(StageConfig):
             raise ConfigError(f"matches.backends: unknown {unknown}; choose from {BACKENDS}")
         if self.window < 1 or self.max_keypoints < 8 or not 0 < self.sift_ratio <= 1:
             raise ConfigError("matches: window >= 1, max_keypoints >= 8 and 0 < sift_ratio <= 1 are required")
+        if self.threads < 1:
+            raise ConfigError("matches.threads must be >= 1")
+
+
+def _parallel_map(fn: Callable[[Any], Any], items: Iterable[Any], threads: int) -> list[Any]:
+    """``[fn(x) for x in items]`` on ``threads`` threads, in input order."""
+    if threads <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(fn, items))
+
+
+def _pair_seed(i: int, j: int) -> int:
+    """OpenCV's RNG (which USAC draws from) is per thread: seeding it per pair makes a pair's verification
+    independent of the thread and of the pairs verified before it."""
+    return (i * 1_000_003 + j) % (2**31 - 1)
 
 
 def _read_frames(ingest_dir: Path) -> tuple[list[dict[str, Any]], list[np.ndarray]]:
@@ -148,11 +168,11 @@ def verify_merged(
 @register
 class MatchesStage(Stage):
     name = "matches"
-    version = 1
+    version = 2
     requires = ("ingest",)
     optional = ("prefilter", "masks")
     Config = Config
-    resources = Resources(cpus=1, memory_mb=3072)
+    resources = Resources(cpus=2, memory_mb=3072)
     schema = MATCHES
 
     def setup(self) -> None:
@@ -169,7 +189,6 @@ class MatchesStage(Stage):
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
-        cv2.setRNGSeed(0)  # USAC draws from OpenCV's global RNG: the same clip must give the same matches
         entries, rgbs = _read_frames(ctx.upstream_dir("ingest"))
         names = [e["name"] for e in entries]
         n = len(rgbs)
@@ -184,10 +203,11 @@ class MatchesStage(Stage):
 
         outputs: list[BackendOutput] = []
         t0 = time.perf_counter()
-        feats = [
-            sift.detect(g, cfg.max_keypoints, m, cfg.sift_contrast, cfg.sift_upscale_below)
-            for g, m in zip(grays, frame_masks, strict=True)
-        ]
+        feats = _parallel_map(
+            lambda gm: sift.detect(gm[0], cfg.max_keypoints, gm[1], cfg.sift_contrast, cfg.sift_upscale_below),
+            list(zip(grays, frame_masks, strict=True)),
+            cfg.threads,
+        )
         t_feat = time.perf_counter() - t0
         global_desc = vlad([f.descriptors for f in feats]) if ordered and cfg.loop_k > 0 else None
         pairs, strategy = select_pairs(
@@ -206,7 +226,12 @@ class MatchesStage(Stage):
             outputs.append(out)
         if "klt" in cfg.backends and ordered:
             t = time.perf_counter()
-            params = klt.KltParams(cfg.klt_max_corners, cfg.klt_min_distance, cfg.klt_fb_threshold)
+            params = klt.KltParams(
+                cfg.klt_max_corners,
+                cfg.klt_min_distance,
+                cfg.klt_fb_threshold,
+                anchor_threshold=cfg.klt_anchor_threshold,
+            )
             out = klt.track(grays, params, masks)
             out.seconds = time.perf_counter() - t
             outputs.append(out)
@@ -224,11 +249,16 @@ class MatchesStage(Stage):
         anchor, tracked = _split_backends(outputs, per_backend)
         verified: dict[tuple[int, int], np.ndarray] = {}
         two_view = []
-        for i, j in sorted(putative):
+
+        def verify(p: tuple[int, int]) -> tuple[np.ndarray, TwoView]:
+            i, j = p
+            cv2.setRNGSeed(_pair_seed(i, j))
             if cfg.verify_mode == "joint":
-                m, tv = verify_merged(keypoints[i], keypoints[j], putative[(i, j)], None, vp)
-            else:
-                m, tv = verify_merged(keypoints[i], keypoints[j], anchor.get((i, j)), tracked.get((i, j)), vp)
+                return verify_merged(keypoints[i], keypoints[j], putative[p], None, vp)
+            return verify_merged(keypoints[i], keypoints[j], anchor.get(p), tracked.get(p), vp)
+
+        order = sorted(putative)
+        for (i, j), (m, tv) in zip(order, _parallel_map(verify, order, cfg.threads), strict=True):
             two_view.append(
                 {
                     "i": i,

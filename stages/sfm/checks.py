@@ -13,6 +13,11 @@ Definitions (all on the clip's shared camera, the largest model):
 - ``pair_consistency``: share of verified image pairs (up to a cap, most inliers first) whose relative pose,
   re-estimated from their matches with the refined camera (USAC essential matrix), agrees with the model's
   (rotation within ``max_rot_err`` and translation direction within ``max_dir_err``).
+- ``mapper_agreement``: share of frame pairs, over the frames both models registered, whose relative poses
+  in this model and in the other mapper's agree (rotation and, for baselines of at least 5 % of the scene
+  depth, translation direction within 5 degrees). Run when a model's own witnesses are not unanimous or
+  the clip has movers: the incremental and the global mapper go wrong in different ways, so two models
+  that disagree mean at least one of them is wrong, and the clip cannot be trusted.
 - ``focal_sensitivity``: how much the data pins the focal length down. The model is bundle-adjusted with
   the focal length held at f / k, f and k f (k = 1.25; poses, points and distortion free) and the value
   is min(median reprojection error at f / k, at k f) / median error at f. About 1 when a 25 % wrong focal
@@ -46,6 +51,7 @@ class Thresholds:
     max_reprojection_error: float | None = 2.0
     min_pair_consistency: float | None = 0.8
     min_focal_sensitivity: float | None = 1.1
+    min_mapper_agreement: float | None = 0.8
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -121,6 +127,7 @@ def pair_consistency(
         m = matches[(i, j)]
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
+        cv2.setRNGSeed(i * 1_000_003 + j)  # USAC draws from OpenCV's per-thread RNG: same pair, same estimate
         e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, 1.5 / f)
         if e is None or e.shape != (3, 3):
             continue
@@ -135,6 +142,39 @@ def pair_consistency(
         short = scale > 0 and float(np.linalg.norm(rel[:, 3])) < min_baseline_ratio * scale
         ok += int(rot_err <= max_rot_err and (short or dir_err <= max_dir_err))
     return (ok / tested if tested else 1.0), tested
+
+
+def mapper_agreement(
+    rec: pycolmap.Reconstruction,
+    other: pycolmap.Reconstruction | None,
+    max_err_deg: float = 5.0,
+    min_baseline_ratio: float = 0.05,
+    min_common: int = 3,
+) -> float:
+    """Share of frame pairs (i < j, frames registered in both models, matched by image name) whose relative
+    rotations differ by at most ``max_err_deg`` and, when the pair's baseline in ``rec`` is at least
+    ``min_baseline_ratio`` of frame i's median scene depth, whose translation directions do too. 0 when
+    ``other`` is None or the models share fewer than ``min_common`` frames."""
+    if other is None:
+        return 0.0
+    by_name = {im.name: iid for iid, im in other.images.items() if im.has_pose}
+    common = [(iid, by_name[im.name]) for iid, im in rec.images.items() if im.has_pose and im.name in by_name]
+    if len(common) < min_common:
+        return 0.0
+    depth = _median_depths(rec)
+    pa = [cam_from_world(rec.images[a]) for a, _ in common]
+    pb = [cam_from_world(other.images[b]) for _, b in common]
+    ok = total = 0
+    for i in range(len(common)):
+        for j in range(i + 1, len(common)):
+            ra, rb = relative_pose(pa[i], pa[j]), relative_pose(pb[i], pb[j])
+            good = float(rotation_angle_deg(ra[:, :3].T @ rb[:, :3])) <= max_err_deg
+            scale = depth.get(common[i][0], 0.0)
+            if good and scale > 0 and float(np.linalg.norm(ra[:, 3])) >= min_baseline_ratio * scale:
+                good = float(angle_between_deg(ra[:, 3], rb[:, 3])) <= max_err_deg
+            ok += int(good)
+            total += 1
+    return ok / total
 
 
 def _median_depths(rec: pycolmap.Reconstruction) -> dict[int, float]:
@@ -236,6 +276,7 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("median_parallax_deg", th.min_median_parallax_deg, None),
         ("mean_reprojection_error", None, th.max_reprojection_error),
         ("pair_consistency", th.min_pair_consistency, None),
+        ("mapper_agreement", th.min_mapper_agreement, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),
     ]
     for name, lo, hi in rules:

@@ -30,7 +30,12 @@ class MapperParams:
     principal point stays fixed unless ``refine_principal_point``); ``num_threads``; ``seed`` for RANSAC;
     ``min_tri_angle`` of the incremental initial pair (degrees); ``max_runtime_s`` of one mapper run;
     ``init_trials``: initial pairs the incremental mapper tries per model (COLMAP's 200 makes a failing clip
-    spin for minutes)."""
+    spin for minutes); ``init_max_forward_motion``: largest share of an initial pair's baseline along the
+    viewing direction (COLMAP's 0.95 refuses every pair of a car driving straight ahead, KITTI);
+    ``global_ba_growth``: the model grows by this factor (frames and points) between two global bundle
+    adjustments (COLMAP: 1.1); ``ba_skip_redundant_points``: global adjustments leave out 3D points whose
+    images are already covered by others (COLMAP's ``ba_global_ignore_redundant_points3D``). The last two
+    changed fox from 10.7 to 6.5 s of mapping at the same accuracy."""
 
     kind: str = "incremental"
     refine_intrinsics: bool = True
@@ -40,6 +45,9 @@ class MapperParams:
     min_tri_angle: float = 16.0
     max_runtime_s: float = 300.0
     init_trials: int = 10
+    init_max_forward_motion: float = 1.0
+    global_ba_growth: float = 1.4
+    ba_skip_redundant_points: bool = True
 
 
 @contextlib.contextmanager
@@ -69,6 +77,10 @@ def incremental_options(p: MapperParams) -> pycolmap.IncrementalPipelineOptions:
     o.mapper.init_min_tri_angle = p.min_tri_angle
     o.max_runtime_seconds = int(p.max_runtime_s)
     o.init_num_trials = p.init_trials
+    o.mapper.init_max_forward_motion = p.init_max_forward_motion
+    o.ba_global_frames_ratio = p.global_ba_growth
+    o.ba_global_points_ratio = p.global_ba_growth
+    o.mapper.ba_global_ignore_redundant_points3D = p.ba_skip_redundant_points
     return o
 
 

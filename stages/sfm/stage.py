@@ -56,6 +56,9 @@ class Config(StageConfig):
     init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
     min_pair_inliers: int = 15  #: COLMAP geometric verification minimum inliers
     init_min_tri_angle: float = 8.0  #: incremental mapper: initial-pair triangulation angle, degrees
+    init_max_forward_motion: float = 1.0  #: incremental mapper: initial pair's largest forward share of baseline
+    global_ba_growth: float = 1.4  #: incremental mapper: model growth (frames, points) between global BAs
+    ba_skip_redundant_points: bool = True  #: incremental mapper: global BAs skip redundant 3D points
     num_threads: int = 2  #: COLMAP threads
     seed: int = 0  #: RANSAC / mapper seed
     min_registered_ratio: float = 0.995  #: check: registered / frames
@@ -66,10 +69,12 @@ class Config(StageConfig):
     min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
     max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
     min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
-    pair_max_dir_err_deg: float = 25.0  #: pair consistency: two-view vs model translation direction, degrees
+    pair_max_dir_err_deg: float = 10.0  #: pair consistency: two-view vs model translation direction, degrees
     pair_max_dir_err_movers_deg: float = 10.0  #: ... for clips with movers (masks stage or a Dynamic pre-filter)
     movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
+    cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
+    min_mapper_agreement: float = 0.9  #: check: share of frame pairs whose poses agree (5 deg) across the mappers
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
     def __post_init__(self) -> None:
@@ -89,11 +94,18 @@ class Config(StageConfig):
             self.max_reprojection_error,
             self.min_pair_consistency,
             self.min_focal_sensitivity,
+            self.min_mapper_agreement,
         )
 
 
 #: Checks whose failure may be the mapper's fault (another mapper gets a try); the others describe the clip.
-_MAPPER_CHECKS = ("registered_ratio", "pair_consistency", "mean_reprojection_error", "distortion_ratio")
+MAPPER_CHECKS = (
+    "registered_ratio",
+    "pair_consistency",
+    "mean_reprojection_error",
+    "distortion_ratio",
+    "mapper_agreement",
+)
 
 
 @dataclass
@@ -107,6 +119,10 @@ class _Attempt:
     values: dict[str, float]
     failure: tuple[str, float] | None
 
+    def is_witness(self) -> bool:
+        """A model that can cross-check another: it exists and fails no check that describes a wrong model."""
+        return self.rec is not None and (self.failure is None or self.failure[0] not in MAPPER_CHECKS)
+
     def rank(self) -> tuple[bool, float, float]:
         return (
             self.failure is None,
@@ -118,7 +134,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 4
+    version = 5
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -172,7 +188,15 @@ class SfmStage(Stage):
         image_ids = build_database(db, data, camera, cfg.min_pair_inliers, log_path)
         best_inliers = max_pair_inliers(db)
         params = MapperParams(
-            cfg.mapper, k_known is None, cfg.refine_principal_point, cfg.num_threads, cfg.seed, cfg.init_min_tri_angle
+            cfg.mapper,
+            k_known is None,
+            cfg.refine_principal_point,
+            cfg.num_threads,
+            cfg.seed,
+            cfg.init_min_tri_angle,
+            init_max_forward_motion=cfg.init_max_forward_motion,
+            global_ba_growth=cfg.global_ba_growth,
+            ba_skip_redundant_points=cfg.ba_skip_redundant_points,
         )
         t = time.perf_counter()
         use_ff = cfg.init == "feed-forward" or (
@@ -191,15 +215,27 @@ class SfmStage(Stage):
         best: _Attempt | None = None
         if not use_ff:
             best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path))
-            if best.failure is not None and best.failure[0] in _MAPPER_CHECKS and cfg.fallback_mapper != "none":
-                # Cross-check: a model that is incomplete or disagrees with its own two-view geometry gets a
-                # second opinion from the other mapper; the better-ranked attempt is kept.
-                alt_params = replace(params, kind=cfg.fallback_mapper)
+            other: _Attempt | None = None
+            alt_params = replace(params, kind=cfg.fallback_mapper)
+            if best.failure is not None and best.failure[0] in MAPPER_CHECKS and cfg.fallback_mapper != "none":
+                # A model that is incomplete or disagrees with its own two-view geometry gets a second opinion
+                # from the other mapper; the better-ranked attempt is kept.
                 alt = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
                 )
-                best = max(best, alt, key=_Attempt.rank)
+                best, other = sorted((best, alt), key=_Attempt.rank, reverse=True)
+            elif (
+                best.failure is None
+                and cfg.fallback_mapper not in ("none", cfg.mapper)
+                and (movers or best.values.get("pair_consistency", 1.0) < cfg.cross_check_below)
+            ):
+                # A passing model whose witnesses are not unanimous, or a clip with movers: the other mapper
+                # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
+                other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
+            if best.failure is None and other is not None and other.is_witness():
+                best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
+                best.failure = chk.first_failure(best.values, cfg.thresholds())
             if cfg.init == "auto" and cfg.initialiser != "none" and best.failure is not None:
                 use_ff = True
         if use_ff:
