@@ -102,6 +102,8 @@ def pair_consistency(
     min_matches: int = 40,
     min_inlier_share: float = 0.8,
     min_baseline_ratio: float = 0.05,
+    h_ratios: dict[tuple[int, int], float] | None = None,
+    max_h_ratio: float = 0.85,
 ) -> tuple[float, int]:
     """(share of consistent pairs, pairs tested); (1.0, 0) when no pair qualifies.
 
@@ -109,7 +111,11 @@ def pair_consistency(
     compared with the model's: rotation within ``max_rot_err`` degrees and, when the model baseline is at
     least ``min_baseline_ratio`` of the median scene depth, translation direction within ``max_dir_err``.
     A two-view estimate that explains less than ``min_inlier_share`` of the pair's matches is not a
-    reliable witness and the pair is not tested. This catches wrong but fully registered models
+    reliable witness and the pair is not tested; nor is a pair whose matches a homography explains almost
+    as well as the fundamental matrix (``h_ratios[pair] >= max_h_ratio``: a near-planar view or little
+    parallax, where the essential matrix has a second, wrong decomposition: fox at 270 x 480 gave 5-50 degree
+    witness rotation errors on a model with AUC@3 98.8, every one from a pair with an H/F ratio of 0.87-0.97).
+    This catches wrong but fully registered models
     (colmap/glomap #145), which disagree with the two-view geometry they were built from.
     """
     reg = set(rec.reg_image_ids())
@@ -119,7 +125,10 @@ def pair_consistency(
     cand = [
         (len(m), p)
         for p, m in matches.items()
-        if len(m) >= min_matches and image_ids[p[0]] in reg and image_ids[p[1]] in reg
+        if len(m) >= min_matches
+        and image_ids[p[0]] in reg
+        and image_ids[p[1]] in reg
+        and (h_ratios is None or h_ratios.get(p, 0.0) < max_h_ratio)
     ]
     cand.sort(reverse=True)
     ok = tested = 0

@@ -71,6 +71,7 @@ class Config(StageConfig):
     min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
     pair_max_dir_err_deg: float = 10.0  #: pair consistency: two-view vs model translation direction, degrees
     pair_max_dir_err_movers_deg: float = 10.0  #: ... for clips with movers (masks stage or a Dynamic pre-filter)
+    pair_max_h_ratio: float = 0.85  #: pair consistency: pairs with a higher H/F inlier ratio are no witnesses
     movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
@@ -314,7 +315,15 @@ class SfmStage(Stage):
         max_dir_err: float,
     ) -> dict[str, float]:
         cam = next(iter(rec.cameras.values()))
-        consistency, _ = chk.pair_consistency(rec, image_ids, data.keypoints, data.matches, max_dir_err=max_dir_err)
+        consistency, _ = chk.pair_consistency(
+            rec,
+            image_ids,
+            data.keypoints,
+            data.matches,
+            max_dir_err=max_dir_err,
+            h_ratios={(t["i"], t["j"]): t["h_ratio"] for t in data.two_view},
+            max_h_ratio=self.config.pair_max_h_ratio,
+        )
         values = {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.fov_deg(cam),
