@@ -171,8 +171,10 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="issue 4 target not met: with GT masks the focal length is weakly observable (lossless render: "
-    "incremental model 13 % off, rejected by the focal check at 1.09; earlier lossy renders: AUC@3 69-77)",
+    reason="issue 4 target not met: with GT masks the best model reaches AUC@3 74 / AUC@30 97 and is rejected by "
+    "pair consistency (0.71): 1/3 to 1/2 of the verified matches of pairs 4+ frames apart lie on the ground, "
+    "whose rendered texture decorrelates across views (NCC at the GT location 0.3-0.5), and sit 6-18 px off "
+    "the true epipolar lines; they mislead both the mapper and the two-view witnesses",
     strict=False,
 )
 def test_dynamic_people_with_gt_masks(synth, tmp_path):
