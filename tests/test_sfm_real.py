@@ -197,9 +197,10 @@ def test_dynamic_people_with_gt_masks(synth, tmp_path):
 def test_dynamic_people_with_motion_masks_is_accurate_or_rejected(synth, tmp_path):
     """The default pipeline's view of dynamic-people: motion masks that miss most movers. In the lossless
     render the incremental model then had every rotation right but translation directions 5-45 deg off
-    (AUC@3 39.5) while passing every check at the 25 deg pair-consistency bound; with movers seen, the
-    bound is 10 deg. Whatever the model, it must be accurate or rejected, never exported bent (the mappers
-    run on 2 threads and are not bit-reproducible, so the test asserts the outcome, not which model won)."""
+    (AUC@3 39.5) while passing every check at the 25 deg pair-consistency bound; the bound is now 10 deg, and
+    with movers seen the other mapper cross-checks the model. Whatever the model, it must be accurate or
+    rejected, never exported bent (the mappers run on 2 threads and are not bit-reproducible, so the test
+    asserts the outcome, not which model won)."""
     from stages.common.layout import read_scene
 
     rows = run_case(tmp_path / "w", synth / "videos" / "dynamic-people.mp4", {}, "ingest,masks,matches,sfm")
@@ -213,6 +214,36 @@ def test_dynamic_people_with_motion_masks_is_accurate_or_rejected(synth, tmp_pat
         assert m.auc3 >= 60 and m.auc30 >= 95, (m.auc3, m.auc30)
     else:
         assert row["status"] == "rejected" and row["failed_check"] is not None, (row["status"], row["error"])
+
+
+@pytest.mark.slow
+def test_bent_model_that_passes_pair_consistency_is_stopped_by_the_mapper_cross_check(synth, tmp_path):
+    """dynamic-people without masks and with KLT re-alignment at 1 px: the incremental mapper's model has
+    AUC@3 14.9 / AUC@30 79.1, a camera path bent by the unmasked movers. Pair consistency catches it (0.75),
+    so the test loosens that check to 0.5 to provoke the case where nothing else would: every other check
+    passes (focal sensitivity 1.16), and the global mapper's model of the same matches agrees with it on
+    70 % of the frame pairs (session 4). It must be accurate or rejected by a check that describes a
+    wrong model."""
+    from stages.common.layout import read_scene
+
+    rows = run_case(
+        tmp_path / "w",
+        synth / "videos" / "dynamic-people.mp4",
+        {"matches": {"klt_anchor_threshold": 1.0}, "sfm": {"min_pair_consistency": 0.5}},
+    )
+    (row,) = rows["sfm"]
+    assert row["movers"] is False  # no masks stage, no pre-filter: only the witnesses can ask for a second opinion
+    if row["status"] == "ok":
+        m = score(
+            tmp_path / "w", row, read_scene(synth / "gt" / "dynamic-people", load_images=False, load_depths=False)
+        )
+        assert m.auc3 >= 60 and m.auc30 >= 95, (m.auc3, m.auc30)
+        if row["pair_consistency"] < 0.95:  # the cross-check ran and agreed
+            assert row["mapper_agreement"] >= 0.9
+    elif row["failed_check"] == "mapper_agreement":
+        assert row["mapper_agreement"] < 0.9 and row["pair_consistency"] >= 0.5
+    else:
+        assert row["status"] == "rejected" and row["failed_check"] in MAPPER_CHECKS, row["reason"]
 
 
 @pytest.mark.slow
