@@ -27,9 +27,7 @@ SFM = register_schema(
         pa.field("mean_track_length", pa.float64()),
         pa.field("pair_consistency", pa.float64()),  # share of verified pairs whose two-view pose agrees with the model
         pa.field("movers", pa.bool_()),  # movers seen upstream (the other mapper cross-checks the model)
-        pa.field(
-            "mapper_agreement", pa.float64()
-        ),  # share of frame pairs agreeing with the other mapper (null: not run)
+        pa.field("mapper_agreement", pa.float64()),  # pairs agreeing with the other mapper (null: not run)
         pa.field("focal_sensitivity", pa.float64()),  # error rise at a 25 % wrong focal (null: focal given)
         pa.field("failed_check", pa.string()),  # name of the first failed check (rejected rows)
         pa.field("failed_value", pa.float64()),

@@ -23,6 +23,7 @@ import numpy as np
 
 from manifests.schemas.matches import MATCHES
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageError, StageResult
+from stages.common.cv_rng import seed_for_pair
 from stages.matches import klt, sift
 from stages.matches.features import BackendOutput, merge_backends
 from stages.matches.io import write_matches
@@ -87,12 +88,6 @@ def _parallel_map(fn: Callable[[Any], Any], items: Iterable[Any], threads: int) 
         return [fn(x) for x in items]
     with ThreadPoolExecutor(threads) as pool:
         return list(pool.map(fn, items))
-
-
-def _pair_seed(i: int, j: int) -> int:
-    """OpenCV's RNG (which USAC draws from) is per thread: seeding it per pair makes a pair's verification
-    independent of the thread and of the pairs verified before it."""
-    return (i * 1_000_003 + j) % (2**31 - 1)
 
 
 def _read_frames(ingest_dir: Path) -> tuple[list[dict[str, Any]], list[np.ndarray]]:
@@ -252,7 +247,7 @@ class MatchesStage(Stage):
 
         def verify(p: tuple[int, int]) -> tuple[np.ndarray, TwoView]:
             i, j = p
-            cv2.setRNGSeed(_pair_seed(i, j))
+            seed_for_pair(i, j)
             if cfg.verify_mode == "joint":
                 return verify_merged(keypoints[i], keypoints[j], putative[p], None, vp)
             return verify_merged(keypoints[i], keypoints[j], anchor.get(p), tracked.get(p), vp)

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 import pycolmap
 
+from stages.common.cv_rng import seed_for_pair
 from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
 
 
@@ -51,7 +52,7 @@ class Thresholds:
     max_reprojection_error: float | None = 2.0
     min_pair_consistency: float | None = 0.8
     min_focal_sensitivity: float | None = 1.1
-    min_mapper_agreement: float | None = 0.8
+    min_mapper_agreement: float | None = 0.9
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -136,7 +137,7 @@ def pair_consistency(
         m = matches[(i, j)]
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
-        cv2.setRNGSeed(i * 1_000_003 + j)  # USAC draws from OpenCV's per-thread RNG: same pair, same estimate
+        seed_for_pair(i, j)  # same pair, same USAC estimate
         e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, 1.5 / f)
         if e is None or e.shape != (3, 3):
             continue
