@@ -116,13 +116,9 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="issue 6 target not met: the capsule 'people' of dynamic-people move mostly along the epipolar "
-    "lines of the sideways camera; in the lossless render their moving share is 0.0255, Dynamic but without "
-    "the 1.5x margin over dynamic_min_fraction (0.02) this test asks for",
-    strict=False,
-)
 def test_dynamic_people_reads_dynamic(suite_run):
+    """The movers' moving share: 0.060 in the renders where every surface has its own texture window
+    (0.0255, short of this margin, in the renders before; why it moved that much is not analysed)."""
     _, by = suite_run
     assert by["dynamic-people"]["scene_dynamics"] == "Dynamic"
     assert by["dynamic-people"]["moving_fraction"] > 1.5 * Config().dynamic_min_fraction

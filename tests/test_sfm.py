@@ -20,7 +20,7 @@ from stages.sfm.database import build_database, make_camera
 from stages.sfm.export import pinhole_ours
 from stages.sfm.init import InitialiserError, ReferenceInitialiser, find_reference_scene
 from stages.sfm.mapper import MapperParams, run_mapper
-from stages.sfm.stage import MAPPER_CHECKS
+from stages.sfm.stage import MAPPER_CHECKS, _Attempt
 
 
 def _synthetic(n_frames: int = 8, n_points: int = 400, noise_px: float = 0.0, seed: int = 0):
@@ -130,6 +130,23 @@ def test_mapper_agreement_is_one_for_the_same_poses_and_drops_with_a_bent_path()
     assert checks.mapper_agreement(gt, bent) == pytest.approx(6 / 28)
     assert checks.mapper_agreement(gt, bent, max_err_deg=25.0) == 1.0  # every error is below 2 x 10 degrees
     assert checks.mapper_agreement(gt, None) == 0.0
+
+
+def test_a_witness_model_may_be_incomplete_but_not_wrong():
+    """The other mapper's model cross-checks only when it fails no check that describes a wrong model; a
+    model that registers too few frames still counts for the frames it has, from half of the clip on."""
+    gt, _, _ = _synthetic(n_frames=8)
+    th = checks.Thresholds()
+    good = {"registered_ratio": 1.0, "pair_consistency": 1.0, "mean_reprojection_error": 0.5}
+    assert _Attempt("incremental", "essential", gt, 1, good, None).is_witness(th, 8)
+    partial = {**good, "registered_ratio": 0.5}
+    att = _Attempt("incremental", "essential", gt, 1, partial, checks.first_failure(partial, th))
+    assert att.failure is not None and att.failure[0] == "registered_ratio"
+    assert att.is_witness(th, 16)  # 8 of 16 frames
+    assert not att.is_witness(th, 17)
+    bent = {**good, "pair_consistency": 0.6}
+    assert not _Attempt("global", "essential", gt, 1, bent, checks.first_failure(bent, th)).is_witness(th, 8)
+    assert not _Attempt("global", "essential", None, 0, {}, ("registered_ratio", 0.0)).is_witness(th, 8)
 
 
 def test_fov_and_distortion_ratio_match_their_definitions():
@@ -267,8 +284,8 @@ def test_stage_reconstructs_an_orbit_accurately(synth, tmp_path):
 
 
 def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
-    """static-wide (8 views over 160 deg, repeated textures) gives many matches that are consistent with a wrong
-    epipolar geometry; both pycolmap mappers produce wrong models from them. Whatever comes out, the stage may
+    """static-wide (8 views over 160 deg at 320 x 240) gives few matches between frames more than two
+    apart, and both pycolmap mappers produce wrong models from them. Whatever comes out, the stage may
     accept it only if its poses are right."""
     w = tmp_path / "w"
     rows = _run(w, synth / "videos" / "static-wide.mp4")
@@ -280,6 +297,22 @@ def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
     else:
         # which check fires depends on which mapper's model ranks first, and the 2-thread mappers are not
         # bit-reproducible: seen are registered_ratio, pair_consistency and (global model) distortion_ratio
+        assert row["failed_check"] in MAPPER_CHECKS, row["reason"]
+
+
+def test_a_model_its_own_witnesses_doubt_is_accepted_only_when_the_other_mapper_confirms_it(synth, tmp_path):
+    """static-wide with 2x-upsampled SIFT: the incremental model fails pair consistency (0.62), and the
+    global one passes it at 8 of 9 witnesses with translations 15-30 deg off (AUC@3 46 / AUC@30 75), which
+    the stage used to export. A model below the cross-check's pair consistency now needs the other
+    mapper's model to agree, and a wrong model agrees with nothing."""
+    w = tmp_path / "w"
+    rows = _run(w, synth / "videos" / "static-wide.mp4", {"matches": {"sift_upscale_below": 400}})
+    (row,) = rows["sfm"]
+    assert row["status"] in ("ok", "rejected"), row["error"]
+    if row["status"] == "ok":
+        m, _ = _eval(w, row, synth / "gt" / "static-wide")
+        assert m.auc3 >= 60 and m.auc30 >= 90, (m.auc3, m.auc30)
+    else:
         assert row["failed_check"] in MAPPER_CHECKS, row["reason"]
 
 

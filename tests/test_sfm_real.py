@@ -170,14 +170,11 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="issue 4 target not met: with GT masks the best model reaches AUC@3 74 / AUC@30 97 and is rejected by "
-    "pair consistency (0.71): 1/3 to 1/2 of the verified matches of pairs 4+ frames apart lie on the ground, "
-    "whose rendered texture decorrelates across views (NCC at the GT location 0.3-0.5), and sit 6-18 px off "
-    "the true epipolar lines; they mislead both the mapper and the two-view witnesses",
-    strict=False,
-)
 def test_dynamic_people_with_gt_masks(synth, tmp_path):
+    """With the movers masked exactly, dynamic-people is a static scene to the mapper: AUC@3 >= 80.
+    (Measured 84.4 / 98.4, pair consistency 1.0. Before the renderer paved its ground, the exact
+    1.2 m texture lattice gave wrong ground matches consistent with a wrong epipolar geometry, and the
+    model reached 74 / 97 and was rejected.)"""
     from stages.common.layout import read_scene
 
     masks_cfg = {"backend": "gt", "gt_root": str(synth / "gt")}

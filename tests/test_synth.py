@@ -20,7 +20,7 @@ from annotate.synth.render import SceneGeometry, render_view
 from annotate.synth.textures import default_bank
 from annotate.synth.trajectories import look_at
 from annotate.synth.video import decode_frames
-from annotate.synth.worlds import WORLDS, World
+from annotate.synth.worlds import WORLDS, World, distinct_surfaces
 from annotate.synth.writer import clip_paths, is_complete, load_frames, synth_clip
 from stages.common.geometry import camera_centers, project, rotation_angle_deg, unproject_depth
 from stages.common.layout import read_scene
@@ -307,6 +307,40 @@ def test_repetitive_world_uses_one_periodic_texture():
     world = WORLDS["repeat_hall"](np.random.default_rng(0), 0)
     textures = {m.texture for m in world.static}
     assert len(textures) == 1 and textures <= {"checker", "bricks"}
+
+
+def _uv_affine(m) -> list[np.ndarray]:
+    """Per triangle, the (2, 3) affine map from its first two world edges' coefficients to uv: equal maps
+    on two triangles mean the same texture window."""
+    return [np.round(np.c_[uv[1] - uv[0], uv[2] - uv[0], uv[0] % 1.0], 6) for uv in m.uvs]
+
+
+def test_distinct_surfaces_give_every_surface_its_own_texture_window():
+    """Photos stretched over a surface show a 30-50 % window (mirrored or not) at a random place; a
+    repeating floor is paved one cell per repeat, each cell at its own phase, over the same area."""
+    rng = np.random.default_rng(3)
+    world = WORLDS["room"](rng, 0)
+    out = distinct_surfaces(world, np.random.default_rng(4))
+    assert len(out.static) == len(world.static) and out.movers is world.movers
+    for before, after in zip(world.static, out.static, strict=True):
+        if float(before.uvs.max()) <= 1.0:  # stretched once: a window inside the image, 30-50 % of each side
+            span = np.abs(after.uvs.reshape(-1, 2).max(0) - after.uvs.reshape(-1, 2).min(0))
+            assert np.all(span >= 0.3 - 1e-9) and np.all(span <= 0.5 + 1e-9)
+            assert after.uvs.min() >= -1e-9 and after.uvs.max() <= 1.0 + 1e-9
+    ground_before, ground = world.static[0], out.static[0]
+    su, sv = ground_before.uvs.reshape(-1, 2).max(0)
+    assert len(ground.triangles) == 2 * int(np.ceil(su)) * int(np.ceil(sv))
+
+    def area(m):
+        p = m.vertices[m.triangles]
+        return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+
+    assert area(ground) == pytest.approx(area(ground_before), rel=1e-9)
+    lo, hi = ground_before.vertices.min(0), ground_before.vertices.max(0)
+    assert np.all(ground.vertices >= lo - 1e-9) and np.all(ground.vertices <= hi + 1e-9)
+    # no two cells share a texture phase (an exact lattice would repeat one phase everywhere)
+    phases = {tuple(a[:, 2]) for a in _uv_affine(ground)[::2]}
+    assert len(phases) == len(ground.triangles) // 2
 
 
 def test_written_clip_matches_render_and_video_decodes(tmp_path):

@@ -17,13 +17,13 @@ import numpy as np
 from annotate.synth.presets import Overlay, Preset, get_preset
 from annotate.synth.render import SceneGeometry, render_view
 from annotate.synth.textures import default_bank
-from annotate.synth.worlds import WORLDS
+from annotate.synth.worlds import WORLDS, distinct_surfaces
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
 
 #: Bump when rendering changes so that cached clips are re-rendered.
-SYNTH_VERSION = 2  # 2: lossless video (reproducible decoded frames)
+SYNTH_VERSION = 3  # 2: lossless video (reproducible decoded frames); 3: distinct surfaces
 DEFAULT_SIZE = (320, 240)
 
 
@@ -91,8 +91,10 @@ def burn_overlay(image: np.ndarray, overlay: Overlay, box: tuple[int, int, int, 
     cv2.putText(image, overlay.text, org, font, scale, overlay.text_rgb, thick, cv2.LINE_AA)
 
 
-def _shot_rng(seed: int, preset: str, shot: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(preset.encode()), shot]))
+def _shot_rng(seed: int, preset: str, shot: int, stream: int = 0) -> np.random.Generator:
+    """The generator of one shot's world; ``stream`` 1 varies its texture windows."""
+    key = [seed, zlib.crc32(preset.encode()), shot] + ([stream] if stream else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
 
 
 def render_preset(
@@ -116,6 +118,8 @@ def render_preset(
     start = 0
     for si, (shot, n_s) in enumerate(zip(p.shots, lengths, strict=True)):
         world = WORLDS[shot.world](_shot_rng(seed, p.name, si), shot.movers)
+        if shot.world != "repeat_hall":
+            world = distinct_surfaces(world, _shot_rng(seed, p.name, si, 1))
         geom = SceneGeometry(world, bank)
         if si > 0:
             cuts.append(start)

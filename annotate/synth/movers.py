@@ -14,7 +14,7 @@ import numpy as np
 from annotate.synth.meshes import Mesh, as_rgb, box, capsule, rot_z
 
 Vec2 = tuple[float, float]
-PERSON_TEXTURES = ("astronaut", "chelsea", "coffee", "cat", "rocket", "immunohistochemistry", "noise")
+PERSON_TEXTURES = ("astronaut", "chelsea", "coffee", "motorcycle", "rocket", "immunohistochemistry", "noise")
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,9 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-#: Colour photographs in ``skimage.data`` that load offline.
-PHOTOS_RGB = ("astronaut", "coffee", "chelsea", "rocket", "cat", "hubble_deep_field", "immunohistochemistry")
+#: Colour photographs bundled with ``skimage.data`` (no download). ``motorcycle`` is the left image of
+#: its Middlebury stereo pair (``skimage.data.cat`` would be ``chelsea`` a second time).
+PHOTOS_RGB = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle", "hubble_deep_field", "immunohistochemistry")
 #: Grey-scale photographs in ``skimage.data`` (tinted per surface to give colour).
 PHOTOS_GREY = ("brick", "grass", "gravel", "camera", "moon", "coins", "text", "page")
 #: Procedural textures, generated from a fixed seed (they do not change with the scene seed).
@@ -41,7 +42,7 @@ def _square(img: np.ndarray, size: int = _SIZE) -> np.ndarray:
 def _photo(name: str) -> np.ndarray:
     import skimage.data  # imported lazily: only needed when a photo texture is built
 
-    img = np.asarray(getattr(skimage.data, name)())
+    img = np.asarray(skimage.data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(skimage.data, name)())
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=-1)
     img = _square(img[..., :3].astype(np.uint8))

@@ -175,6 +175,53 @@ def repeat_hall(rng: np.random.Generator, n_movers: int = 0) -> World:
     return World("repeat_hall", static, random_people(rng, n_movers, (-2.5, 2.5, -2.5, 2.5)))
 
 
+def _paved(m: Mesh, rng: np.random.Generator) -> Mesh:
+    """A quad (2 triangles, as :func:`quad` makes it) with a repeating texture, cut into one cell per
+    texture repeat; each cell shows the texture at its own random phase and quarter turn."""
+    o, p1, _, p3 = m.vertices
+    eu, ev = p1 - o, p3 - o
+    su, sv = (float(x) for x in m.uvs.reshape(-1, 2).max(axis=0))
+    verts, tris, uvs = [], [], []
+    for a in range(int(np.ceil(su - 1e-9))):
+        for b in range(int(np.ceil(sv - 1e-9))):
+            u = np.array([a, min(a + 1.0, su), min(a + 1.0, su), a])
+            v = np.array([b, b, min(b + 1.0, sv), min(b + 1.0, sv)])
+            corners = o + np.outer(u / su, eu) + np.outer(v / sv, ev)
+            local = np.stack([u - a, v - b], axis=1) - 0.5
+            turn = int(rng.integers(4))
+            c, s_ = (np.cos(turn * np.pi / 2), np.sin(turn * np.pi / 2))
+            cell_uv = local @ np.array([[c, s_], [-s_, c]]) + 0.5 + rng.uniform(0.0, 1.0, 2)
+            k = len(verts) * 4
+            verts.append(corners)
+            tris.append(np.array([[k, k + 1, k + 2], [k, k + 2, k + 3]]))
+            uvs.append(cell_uv[np.array([[0, 1, 2], [0, 2, 3]])])
+    return Mesh(np.concatenate(verts), np.concatenate(tris), np.concatenate(uvs), m.texture, m.tint)
+
+
+def distinct_surfaces(world: World, rng: np.random.Generator) -> World:
+    """Make every static surface look like no other, as in real scenes. The texture bank holds a
+    handful of images and a repeating texture tiles a floor or a wall
+    on an exact lattice; both put identical copies across a scene that match each other, and
+    lattice copies do so consistently with a wrong epipolar geometry. So: a photo stretched once
+    over a surface (uv within [0, 1]) shows its own random window of 30-50 % of its side, mirrored
+    or not along each axis, and a
+    flat quad with a repeating texture is paved, one cell per repeat, each at a random phase and
+    quarter turn. Other tiled meshes start at a random phase. Movers are left as they are; the
+    ``repeat_hall`` world, periodic by design, must not be passed here."""
+    out = []
+    for m in world.static:
+        uv = m.uvs
+        if float(uv.max()) <= 1.0 + 1e-9 and float(uv.min()) >= -1e-9:
+            s = rng.uniform(0.3, 0.5, 2) * np.where(rng.random(2) < 0.5, -1.0, 1.0)  # a window, maybe mirrored
+            o = np.where(s > 0, 0.0, -s) + rng.uniform(0.0, 1.0, 2) * (1.0 - np.abs(s))
+            out.append(Mesh(m.vertices, m.triangles, uv * s + o, m.texture, m.tint))
+        elif len(m.triangles) == 2:
+            out.append(_paved(m, rng))
+        else:
+            out.append(Mesh(m.vertices, m.triangles, uv + rng.uniform(0.0, 1.0, 2), m.texture, m.tint))
+    return World(world.kind, out, world.movers)
+
+
 WORLDS: dict[str, Callable[[np.random.Generator, int], World]] = {
     "room": room,
     "street": street,

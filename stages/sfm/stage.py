@@ -120,9 +120,15 @@ class _Attempt:
     values: dict[str, float]
     failure: tuple[str, float] | None
 
-    def is_witness(self) -> bool:
-        """A model that can cross-check another: it exists and fails no check that describes a wrong model."""
-        return self.rec is not None and (self.failure is None or self.failure[0] not in MAPPER_CHECKS)
+    def is_witness(self, th: chk.Thresholds, n_frames: int) -> bool:
+        """A model that can cross-check another: it exists, fails no check that describes a wrong model
+        and registers at least half of the clip's frames (and 3). An incomplete model is a witness for the
+        frames it has: the incremental mapper's partial model is often right where the global mapper's
+        complete one is not (static-wide with 2x SIFT: 7 of 8 frames, against translations 15-30 deg off)."""
+        if self.rec is None or self.rec.num_reg_images() < max(3, n_frames / 2):
+            return False
+        failure = chk.first_failure({k: v for k, v in self.values.items() if k != "registered_ratio"}, th)
+        return failure is None or failure[0] not in MAPPER_CHECKS
 
     def rank(self) -> tuple[bool, float, float]:
         return (
@@ -135,7 +141,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 5
+    version = 6
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -226,17 +232,25 @@ class SfmStage(Stage):
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
                 )
                 best, other = sorted((best, alt), key=_Attempt.rank, reverse=True)
-            elif (
+            th = cfg.thresholds()
+            due = (
                 best.failure is None
                 and cfg.fallback_mapper not in ("none", cfg.mapper)
                 and (movers or best.values.get("pair_consistency", 1.0) < cfg.cross_check_below)
-            ):
+            )
+            if due and other is None:
                 # A passing model whose witnesses are not unanimous, or a clip with movers: the other mapper
                 # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
                 other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
-            if best.failure is None and other is not None and other.is_witness():
-                best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
-                best.failure = chk.first_failure(best.values, cfg.thresholds())
+            if best.failure is None and other is not None:
+                if other.is_witness(th, n):
+                    best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
+                elif due:
+                    # nothing confirms a model that its own two-view witnesses doubt: the other mapper's model
+                    # is missing or wrong (static-wide, 2x SIFT: the global model passed pair consistency at
+                    # 8 / 9 witnesses with translations 15-30 deg off; the incremental one failed it)
+                    best.values["mapper_agreement"] = 0.0
+                best.failure = chk.first_failure(best.values, th)
             if cfg.init == "auto" and cfg.initialiser != "none" and best.failure is not None:
                 use_ff = True
         if use_ff:

@@ -4,7 +4,10 @@ Points (Shi-Tomasi corners) are tracked with pyramidal KLT from an anchor frame 
 frames (forward-backward checked) for up to ``span`` frames. For each anchor and its last frame:
 
 - ``motion``: median displacement of the tracked points, as a fraction of the image diagonal
-  (about 0 for a stationary camera, whatever moves in front of it);
+  (about 0 for a stationary camera, whatever moves in front of it). Each cell of a 4 x 4 grid over
+  the image counts once (the median over cells of each cell's median): the points that survive a
+  whole span pile up on whatever stays put, and a burned-in logo full of corners would otherwise
+  make a moving camera read as stationary;
 - ``parallax``: the 80th percentile of the transfer errors of the best homography (least median of squares) on the
   points consistent with the pair's fundamental matrix (USAC MAGSAC), as a fraction of the image
   diagonal. A rotating or zooming camera, or a planar scene, is a homography: parallax ~ tracking
@@ -53,9 +56,24 @@ def track(gray: Sequence[np.ndarray], start: int, span: int, *, min_points: int 
     return best
 
 
-def pair_parallax(p0: np.ndarray, p1: np.ndarray, threshold_px: float, percentile: float = 80.0) -> tuple[float, float]:
-    """(median displacement, ``percentile`` of the LMedS-homography residuals on F-inliers), pixels."""
-    motion = float(np.median(np.linalg.norm(p1 - p0, axis=1)))
+def cell_balanced_median(points: np.ndarray, values: np.ndarray, size: tuple[int, int], cells: int = 4) -> float:
+    """Median over the occupied cells of a ``cells`` x ``cells`` grid over an image of ``size`` = (w, h)
+    of the median of ``values`` (M,) at ``points`` (M, 2) pixels in each cell."""
+    w, h = size
+    cx = np.clip((points[:, 0] * cells / w).astype(int), 0, cells - 1)
+    cy = np.clip((points[:, 1] * cells / h).astype(int), 0, cells - 1)
+    key = cy * cells + cx
+    return float(np.median([np.median(values[key == k]) for k in np.unique(key)]))
+
+
+def pair_parallax(
+    p0: np.ndarray, p1: np.ndarray, threshold_px: float, size: tuple[int, int], percentile: float = 80.0
+) -> tuple[float, float]:
+    """(cell-balanced median displacement, ``percentile`` of the LMedS-homography residuals on F-inliers),
+    pixels; ``size`` = (w, h) of the image."""
+    if len(p0) == 0:
+        return 0.0, 0.0
+    motion = cell_balanced_median(p0, np.linalg.norm(p1 - p0, axis=1), size)
     if len(p0) < 15 or motion < 1e-6:
         return motion, 0.0
     F, inl = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
@@ -83,7 +101,7 @@ def parallax_scores(
         p0, p1 = track(gray, s, span)
         if len(p0) < 15:
             continue
-        m, p = pair_parallax(p0, p1, threshold_px)
+        m, p = pair_parallax(p0, p1, threshold_px, (gray[0].shape[1], gray[0].shape[0]))
         motions.append(m / diag)
         parallaxes.append(p / diag)
     if not motions:
