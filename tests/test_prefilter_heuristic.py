@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from annotate.inputs import parse_list
@@ -14,6 +15,7 @@ from annotate.pipeline import RunConfig, configured_pipeline, make_executor, sel
 from annotate.runner.driver import Driver
 from annotate.synth.writer import synth_clip
 from manifests.parquet_io import read_latest
+from stages.prefilter.heuristic.parallax import cell_balanced_median
 from stages.prefilter.prompt import PROMPT, InvalidAnswer, parse_answer
 from stages.prefilter.stage import Config
 
@@ -58,6 +60,22 @@ def test_parse_answer_contract():
     with pytest.raises(InvalidAnswer):
         parse_answer('{"classification": "accept", "reason": "", "scene_dynamics": "Static"}')
     assert "STEP 2: CHECK FOR GEOMETRIC & TEXTURAL SUITABILITY" in PROMPT
+
+
+def test_camera_motion_counts_each_image_cell_once():
+    """300 static corners on a logo in one cell and 10 moving points in each of 12 other cells: the plain
+    median says stationary, the cell-balanced one says the image moves by 5 px."""
+    rng = np.random.default_rng(0)
+    logo = rng.uniform([0, 0], [70, 50], (300, 2))  # inside cell (0, 0) of a 320 x 240 image
+    cells = [(cx, cy) for cx in range(4) for cy in range(4) if (cx, cy) != (0, 0)][:12]
+    scene = np.concatenate(
+        [rng.uniform([80 * cx + 1, 60 * cy + 1], [80 * cx + 79, 60 * cy + 59], (10, 2)) for cx, cy in cells]
+    )
+    points = np.concatenate([logo, scene])
+    moves = np.concatenate([np.zeros(len(logo)), np.full(len(scene), 5.0)])
+    assert float(np.median(moves)) == 0.0
+    assert cell_balanced_median(points, moves, (320, 240)) == pytest.approx(5.0)
+    assert cell_balanced_median(logo, np.zeros(len(logo)), (320, 240)) == 0.0
 
 
 @pytest.mark.slow

@@ -200,14 +200,13 @@ def _paved(m: Mesh, rng: np.random.Generator) -> Mesh:
 
 def distinct_surfaces(world: World, rng: np.random.Generator) -> World:
     """Make every static surface look like no other, as in real scenes. The texture bank holds a
-    handful of images and a repeating texture tiles a floor or a wall
-    on an exact lattice; both put identical copies across a scene that match each other, and
-    lattice copies do so consistently with a wrong epipolar geometry. So: a photo stretched once
-    over a surface (uv within [0, 1]) shows its own random window of 30-50 % of its side, mirrored
-    or not along each axis, and a
-    flat quad with a repeating texture is paved, one cell per repeat, each at a random phase and
-    quarter turn. Other tiled meshes start at a random phase. Movers are left as they are; the
-    ``repeat_hall`` world, periodic by design, must not be passed here."""
+    handful of images, and a repeating texture tiles a floor or a wall on an exact lattice; both put
+    identical copies across a scene that match each other, and lattice copies do so consistently with
+    a wrong epipolar geometry. So a photo stretched once over a surface (uv within [0, 1]) shows its
+    own random window of 30-50 % of its side, mirrored or not along each axis; a flat quad with a
+    repeating texture is paved, one cell per repeat, each at a random phase and quarter turn; other
+    tiled meshes start at a random phase. Movers are left as they are. The ``repeat_hall`` world,
+    periodic by design, must not be passed here."""
     out = []
     for m in world.static:
         uv = m.uvs

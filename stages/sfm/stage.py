@@ -122,9 +122,8 @@ class _Attempt:
 
     def is_witness(self, th: chk.Thresholds, n_frames: int) -> bool:
         """A model that can cross-check another: it exists, fails no check that describes a wrong model
-        and registers at least half of the clip's frames (and 3). An incomplete model is a witness for the
-        frames it has: the incremental mapper's partial model is often right where the global mapper's
-        complete one is not (static-wide with 2x SIFT: 7 of 8 frames, against translations 15-30 deg off)."""
+        and registers at least half of the clip's frames (and 3). An incomplete model still witnesses for
+        the frames it has (mapper_agreement compares the frames both models registered)."""
         if self.rec is None or self.rec.num_reg_images() < max(3, n_frames / 2):
             return False
         failure = chk.first_failure({k: v for k, v in self.values.items() if k != "registered_ratio"}, th)
