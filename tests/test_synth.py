@@ -307,12 +307,7 @@ def test_repetitive_world_uses_one_periodic_texture():
     world = WORLDS["repeat_hall"](np.random.default_rng(0), 0)
     textures = {m.texture for m in world.static}
     assert len(textures) == 1 and textures <= {"checker", "bricks"}
-
-
-def _uv_affine(m) -> list[np.ndarray]:
-    """Per triangle, the (2, 3) affine map from its first two world edges' coefficients to uv: equal maps
-    on two triangles mean the same texture window."""
-    return [np.round(np.c_[uv[1] - uv[0], uv[2] - uv[0], uv[0] % 1.0], 6) for uv in m.uvs]
+    assert world.periodic and distinct_surfaces(world, np.random.default_rng(1)) is world
 
 
 def test_distinct_surfaces_give_every_surface_its_own_texture_window():
@@ -339,7 +334,7 @@ def test_distinct_surfaces_give_every_surface_its_own_texture_window():
     lo, hi = ground_before.vertices.min(0), ground_before.vertices.max(0)
     assert np.all(ground.vertices >= lo - 1e-9) and np.all(ground.vertices <= hi + 1e-9)
     # no two cells share a texture phase (an exact lattice would repeat one phase everywhere)
-    phases = {tuple(a[:, 2]) for a in _uv_affine(ground)[::2]}
+    phases = {tuple(np.round(uv[0] % 1.0, 6)) for uv in ground.uvs[::2]}  # first corner of each cell
     assert len(phases) == len(ground.triangles) // 2
 
 

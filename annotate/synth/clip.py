@@ -118,8 +118,7 @@ def render_preset(
     start = 0
     for si, (shot, n_s) in enumerate(zip(p.shots, lengths, strict=True)):
         world = WORLDS[shot.world](_shot_rng(seed, p.name, si), shot.movers)
-        if shot.world != "repeat_hall":
-            world = distinct_surfaces(world, _shot_rng(seed, p.name, si, 1))
+        world = distinct_surfaces(world, _shot_rng(seed, p.name, si, 1))
         geom = SceneGeometry(world, bank)
         if si > 0:
             cuts.append(start)

@@ -24,11 +24,13 @@ GROUNDS = ("gravel", "grass", "brick", "noise")
 
 @dataclass(frozen=True, eq=False)
 class World:
-    """Static meshes plus movers; ``kind`` names the builder."""
+    """Static meshes plus movers; ``kind`` names the builder. ``periodic``: the textures repeat on an
+    exact lattice by design (left as they are by :func:`distinct_surfaces`)."""
 
     kind: str
     static: list[Mesh]
     movers: list[Mover] = field(default_factory=list)
+    periodic: bool = False
 
 
 def _tint(rng: np.random.Generator, texture: str) -> RGB:
@@ -172,7 +174,7 @@ def repeat_hall(rng: np.random.Generator, n_movers: int = 0) -> World:
     for _ in range(4):
         x, y = float(rng.uniform(-4, 4)), float(rng.uniform(2, 5))
         static.append(box((x, y, 0.0), (1.0, 1.0, 1.0), tex, 0.0, tile_m=1.0, tint=tint))
-    return World("repeat_hall", static, random_people(rng, n_movers, (-2.5, 2.5, -2.5, 2.5)))
+    return World("repeat_hall", static, random_people(rng, n_movers, (-2.5, 2.5, -2.5, 2.5)), periodic=True)
 
 
 def _paved(m: Mesh, rng: np.random.Generator) -> Mesh:
@@ -205,8 +207,10 @@ def distinct_surfaces(world: World, rng: np.random.Generator) -> World:
     a wrong epipolar geometry. So a photo stretched once over a surface (uv within [0, 1]) shows its
     own random window of 30-50 % of its side, mirrored or not along each axis; a flat quad with a
     repeating texture is paved, one cell per repeat, each at a random phase and quarter turn; other
-    tiled meshes start at a random phase. Movers are left as they are. The ``repeat_hall`` world,
-    periodic by design, must not be passed here."""
+    tiled meshes start at a random phase. Movers, and worlds that are periodic by design, are left as
+    they are."""
+    if world.periodic:
+        return world
     out = []
     for m in world.static:
         uv = m.uvs
@@ -218,7 +222,7 @@ def distinct_surfaces(world: World, rng: np.random.Generator) -> World:
             out.append(_paved(m, rng))
         else:
             out.append(Mesh(m.vertices, m.triangles, uv + rng.uniform(0.0, 1.0, 2), m.texture, m.tint))
-    return World(world.kind, out, world.movers)
+    return World(world.kind, out, world.movers, world.periodic)
 
 
 WORLDS: dict[str, Callable[[np.random.Generator, int], World]] = {
