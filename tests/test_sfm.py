@@ -105,6 +105,17 @@ def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path
     assert checks.subsampled(rec, n) is rec
 
 
+def _bent(rec: pycolmap.Reconstruction) -> pycolmap.Reconstruction:
+    """A copy of ``rec`` whose path bends: the second half of its frames turn 10 degrees about the world origin."""
+    bent = pycolmap.Reconstruction(rec)
+    turn = pycolmap.Rotation3d(np.array([0.0, np.sin(np.radians(5)), 0.0, np.cos(np.radians(5))]))
+    for iid in sorted(bent.images)[len(bent.images) // 2 :]:
+        frame = bent.frames[bent.images[iid].frame_id]
+        pose = frame.rig_from_world
+        frame.rig_from_world = pycolmap.Rigid3d(turn * pose.rotation, turn * pose.translation)
+    return bent
+
+
 def test_mapper_agreement_is_one_for_the_same_poses_and_drops_with_a_bent_path():
     gt, _, _ = _synthetic(n_frames=8)
     assert checks.mapper_agreement(gt, pycolmap.Reconstruction(gt)) == 1.0
@@ -118,18 +129,52 @@ def test_mapper_agreement_is_one_for_the_same_poses_and_drops_with_a_bent_path()
         )
     )
     assert checks.mapper_agreement(gt, moved) == pytest.approx(1.0)
-    # bend the path: the last 4 of 8 frames turn 10 degrees about their own centres
-    bent = pycolmap.Reconstruction(gt)
-    turn = pycolmap.Rotation3d(np.array([0.0, np.sin(np.radians(5)), 0.0, np.cos(np.radians(5))]))
-    for iid in sorted(bent.images)[4:]:
-        frame = bent.frames[bent.images[iid].frame_id]
-        pose = frame.rig_from_world
-        frame.rig_from_world = pycolmap.Rigid3d(turn * pose.rotation, turn * pose.translation)
+    bent = _bent(gt)
     # the 4 x 4 pairs across the bend disagree in rotation by 10 degrees; within the turned half each
     # baseline, seen from the turned cameras, points 10 degrees off: only the 6 pairs of the first half agree
     assert checks.mapper_agreement(gt, bent) == pytest.approx(6 / 28)
     assert checks.mapper_agreement(gt, bent, max_err_deg=25.0) == 1.0  # every error is below 2 x 10 degrees
     assert checks.mapper_agreement(gt, None) == 0.0
+
+
+def test_pair_consistency_trusts_a_witness_only_where_its_matches_prefer_it():
+    """Witnesses of 30 matches (0.5 px noise) from the centre of a 640 x 480 view are ill-conditioned: their
+    re-estimated poses miss the true ones by more than 5 degrees (rotation) or 10 (translation direction) on
+    many pairs. The true model explains their matches as well as they do, so it is consistent; a model bent
+    by 10 degrees does not explain them."""
+    gt, ids, data = _synthetic(n_frames=8, n_points=800, noise_px=0.5)
+    central = {}
+    for pair, m in data.matches.items():
+        d = np.linalg.norm(data.keypoints[pair[0]][m[:, 0]] - np.array([320.0, 240.0]), axis=1)
+        central[pair] = m[np.argsort(d)[:30]]
+    witnesses = checks.pair_witnesses(gt, ids, data.keypoints, central, min_matches=30)
+    assert len(witnesses) >= 20
+    assert np.mean([w.rot_err > 5 or w.dir_err > 10 for w in witnesses]) > 0.2  # the premise: angles mislead
+    assert checks.pair_consistency(witnesses) == 1.0
+    assert min(w.explained_share for w in witnesses) > 0.9
+    assert checks.pair_consistency(checks.pair_witnesses(_bent(gt), ids, data.keypoints, central, min_matches=30)) < 0.4
+    # with all matches the witnesses are well-conditioned, and the verdicts are the same
+    full = checks.pair_witnesses(gt, ids, data.keypoints, data.matches)
+    assert len(full) == 28 and max(max(w.rot_err, w.dir_err) for w in full) < 2.0
+    assert checks.pair_consistency(full) == 1.0
+    assert checks.pair_consistency(checks.pair_witnesses(_bent(gt), ids, data.keypoints, data.matches)) < 0.4
+    assert checks.pair_consistency([]) == 1.0
+
+
+def test_sampson_inliers_count_points_near_the_epipolar_geometry():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-1, -1, 4], [1, 1, 8], size=(200, 3))
+    angle = np.radians(10)
+    rot = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    rel = np.c_[rot, [-1.0, 0.1, 0.2]]
+    x1 = pts[:, :2] / pts[:, 2:]
+    cam2 = pts @ rot.T + rel[:, 3]
+    x2 = cam2[:, :2] / cam2[:, 2:]
+    e = checks.essential_from_pose(rel)
+    assert checks.sampson_inliers(e, x1, x2, 1e-6) == 200
+    x2[:50] += 0.01  # 50 points moved by 1 % of the focal length, far beyond the 0.1 % threshold
+    assert checks.sampson_inliers(e, x1, x2, 1e-3) == 150
+    assert checks.sampson_inliers(np.zeros((3, 3)), x1, x2, 1e-3) == 0  # zero baseline: no epipolar geometry
 
 
 def test_a_witness_model_may_be_incomplete_but_not_wrong():

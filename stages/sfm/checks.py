@@ -10,9 +10,9 @@ Definitions (all on the clip's shared camera, the largest model):
   matches stage; near 1 when every pair is explained by a homography: pure rotation (or a planar scene), where
   depth is unobservable. Checked before mapping.
 - ``median_parallax_deg``: median over 3D points of the widest angle between the rays of its observations.
-- ``pair_consistency``: share of verified image pairs (up to a cap, most inliers first) whose relative pose,
-  re-estimated from their matches with the refined camera (USAC essential matrix), agrees with the model's
-  (rotation within ``max_rot_err`` and translation direction within ``max_dir_err``).
+- ``pair_consistency``: share of verified image pairs (up to a cap, most matches first) whose matches the
+  model's relative pose explains nearly as well as the pair's own essential matrix (USAC, on the refined
+  camera) does: at least 85 % as many matches within 1.5 px (Sampson distance).
 - ``mapper_agreement``: share of frame pairs, over the frames both models registered, whose relative poses
   in this model and in the other mapper's agree (rotation and, for baselines of at least 5 % of the scene
   depth, translation direction within 5 degrees). Run when a model's own witnesses are not unanimous or
@@ -92,37 +92,48 @@ def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 20000, s
     return float(np.median(angles))
 
 
-def pair_consistency(
+@dataclass(frozen=True)
+class PairWitness:
+    """One frame pair re-estimated on its own: ``n_matches`` verified matches, ``n_witness`` of them within
+    1.5 px (Sampson distance) of the pair's own essential matrix and ``n_model`` within 1.5 px of the
+    model's relative pose; ``rot_err`` / ``dir_err``: degrees between the two-view and the model's relative
+    rotation / translation direction (diagnostics: ill-conditioned on weak pairs)."""
+
+    i: int
+    j: int
+    n_matches: int
+    n_witness: int
+    n_model: int
+    rot_err: float
+    dir_err: float
+
+    @property
+    def explained_share(self) -> float:
+        return self.n_model / self.n_witness if self.n_witness else 0.0
+
+
+def pair_witnesses(
     rec: pycolmap.Reconstruction,
     image_ids: Sequence[int],
     keypoints: Sequence[np.ndarray],
     matches: dict[tuple[int, int], np.ndarray],
     max_pairs: int = 150,
-    max_rot_err: float = 5.0,
-    max_dir_err: float = 25.0,
     min_matches: int = 40,
     min_inlier_share: float = 0.8,
-    min_baseline_ratio: float = 0.05,
     h_ratios: dict[tuple[int, int], float] | None = None,
     max_h_ratio: float = 0.85,
-) -> tuple[float, int]:
-    """(share of consistent pairs, pairs tested); (1.0, 0) when no pair qualifies.
+    threshold_px: float = 1.5,
+) -> list[PairWitness]:
+    """Verified pairs (most matches first, up to ``max_pairs``, both frames registered) with their own
+    relative pose (USAC essential matrix on the model's refined camera) set beside the model's.
 
-    Each pair's relative pose is re-estimated on its own (essential matrix with the model's camera) and
-    compared with the model's: rotation within ``max_rot_err`` degrees and, when the model baseline is at
-    least ``min_baseline_ratio`` of the median scene depth, translation direction within ``max_dir_err``.
-    A two-view estimate that explains less than ``min_inlier_share`` of the pair's matches is not a
-    reliable witness and the pair is not tested; nor is a pair whose matches a homography explains almost
-    as well as the fundamental matrix (``h_ratios[pair] >= max_h_ratio``: a near-planar view or little
-    parallax, where the essential matrix has a second, wrong decomposition: fox at 270 x 480 gave 5-50 degree
-    witness rotation errors on a model with AUC@3 98.8, every one from a pair with an H/F ratio of 0.87-0.97).
-    This catches wrong but fully registered models
-    (colmap/glomap #145), which disagree with the two-view geometry they were built from.
-    """
+    Not witnesses: a pair with fewer than ``min_matches``, one whose two-view estimate explains less than
+    ``min_inlier_share`` of its matches, and one whose matches a homography explains almost as well as the
+    fundamental matrix (``h_ratios[pair] >= max_h_ratio``: a near-planar view or little parallax, where many
+    essential matrices fit)."""
     reg = set(rec.reg_image_ids())
     cam = next(iter(rec.cameras.values()))
-    f = float(np.mean([cam.focal_length_x, cam.focal_length_y]))
-    depth = _median_depths(rec)
+    thr = threshold_px / float(np.mean([cam.focal_length_x, cam.focal_length_y]))
     cand = [
         (len(m), p)
         for p, m in matches.items()
@@ -132,26 +143,67 @@ def pair_consistency(
         and (h_ratios is None or h_ratios.get(p, 0.0) < max_h_ratio)
     ]
     cand.sort(reverse=True)
-    ok = tested = 0
+    out = []
     for _, (i, j) in cand[:max_pairs]:
         m = matches[(i, j)]
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
         seed_for_pair(i, j)  # same pair, same USAC estimate
-        e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, 1.5 / f)
+        e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, thr)
         if e is None or e.shape != (3, 3):
             continue
         n_in, r, t, _ = cv2.recoverPose(e, x1, x2, np.eye(3), mask=mask)
         if n_in < max(min_matches // 2, min_inlier_share * len(m)):
             continue
         rel = relative_pose(cam_from_world(rec.images[image_ids[i]]), cam_from_world(rec.images[image_ids[j]]))
-        tested += 1
-        rot_err = float(rotation_angle_deg(rel[:, :3].T @ r))
-        dir_err = float(angle_between_deg(rel[:, 3], t.ravel()))
-        scale = depth.get(image_ids[i], 0.0)
-        short = scale > 0 and float(np.linalg.norm(rel[:, 3])) < min_baseline_ratio * scale
-        ok += int(rot_err <= max_rot_err and (short or dir_err <= max_dir_err))
-    return (ok / tested if tested else 1.0), tested
+        out.append(
+            PairWitness(
+                i,
+                j,
+                len(m),
+                sampson_inliers(e, x1, x2, thr),
+                sampson_inliers(essential_from_pose(rel), x1, x2, thr),
+                float(rotation_angle_deg(rel[:, :3].T @ r)),
+                float(angle_between_deg(rel[:, 3], t.ravel())),
+            )
+        )
+    return out
+
+
+def pair_consistency(witnesses: Sequence[PairWitness], min_explained_share: float = 0.85) -> float:
+    """Share of witnesses whose matches the model's relative pose explains nearly as well as their own
+    essential matrix does (``explained_share >= min_explained_share``); 1.0 without witnesses.
+
+    This catches wrong but fully registered models (colmap/glomap #145), which disagree with the two-view
+    geometry they were built from. It asks whether the data prefer the pair's own geometry, not whether
+    the two poses look alike: a weak pair's estimate can be far off while the model is right. On a
+    320 x 240 orbit, witnesses of 41-67 matches were 5-46 degrees off the ground truth while the model was
+    within 0.6 degrees, and the model explained 0.90-1.10 of their inliers (angle tolerances of 5 / 10
+    degrees failed 8 % of the pairs of that right model). Right models explained at least 0.90 of every
+    witness's inliers on every clip we measured (the real cases, 0.91-0.99 at their weakest pair); the
+    pairs that wrong models (static-wide, 5-13 degrees off) got wrong explained 0.26-0.85."""
+    if not witnesses:
+        return 1.0
+    return sum(w.explained_share >= min_explained_share for w in witnesses) / len(witnesses)
+
+
+def essential_from_pose(rel: np.ndarray) -> np.ndarray:
+    """(3, 3) essential matrix [t]x R of a (3, 4) relative pose [R | t] (x2^T E x1 = 0 on normalised image
+    coordinates); zero for a zero baseline."""
+    t = rel[:, 3] / max(float(np.linalg.norm(rel[:, 3])), 1e-300)
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    return tx @ rel[:, :3]
+
+
+def sampson_inliers(e: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: float) -> int:
+    """Number of correspondences (N, 2) x1 <-> x2 (normalised image coordinates) whose Sampson distance to
+    the epipolar geometry of ``e`` (3, 3) is below ``threshold`` (normalised units, i.e. pixels / focal)."""
+    a = np.c_[x1, np.ones(len(x1))]
+    b = np.c_[x2, np.ones(len(x2))]
+    ea, eb = a @ e.T, b @ e
+    denom = ea[:, 0] ** 2 + ea[:, 1] ** 2 + eb[:, 0] ** 2 + eb[:, 1] ** 2
+    d2 = np.sum(b * ea, axis=1) ** 2 / np.maximum(denom, 1e-300)
+    return int(np.count_nonzero((d2 < threshold**2) & (denom > 0)))
 
 
 def mapper_agreement(

@@ -68,10 +68,10 @@ class Config(StageConfig):
     max_homography_ratio: float = 0.95  #: check (before mapping): median H/F inlier ratio; ~1 = rotation only
     min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
     max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
-    min_pair_consistency: float = 0.8  #: check: share of pairs whose two-view pose agrees with the model
-    pair_max_dir_err_deg: float = 10.0  #: pair consistency: two-view vs model translation direction, degrees
-    pair_max_dir_err_movers_deg: float = 10.0  #: ... for clips with movers (masks stage or a Dynamic pre-filter)
+    min_pair_consistency: float = 0.8  #: check: share of witness pairs whose matches the model explains
     pair_max_h_ratio: float = 0.85  #: pair consistency: pairs with a higher H/F inlier ratio are no witnesses
+    pair_min_explained_share: float = 0.85  #: pair consistency: a pair agrees when the model's relative pose
+    #: explains this share of the matches its own essential matrix explains
     movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
@@ -140,7 +140,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 6
+    version = 7
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -210,13 +210,12 @@ class SfmStage(Stage):
         )
         frames_dir = ingest_dir / "frames"
         # Movers the masks missed can bend the camera path while every other check passes (the lossless
-        # dynamic-people render: AUC@3 39.5, rotations right, translation directions 5-45 deg off);
-        # with movers about, the model's translations must agree more closely with the two-view ones.
+        # dynamic-people render: AUC@3 39.5, rotations right, translation directions 5-45 deg off): with
+        # movers about, the other mapper always cross-checks.
         movers = has_movers(upstream, cfg.movers_min_masked)
-        dir_err = cfg.pair_max_dir_err_movers_deg if movers else cfg.pair_max_dir_err_deg
 
         def attempt(mapper: str, models: list[pycolmap.Reconstruction], init: str = "essential") -> _Attempt:
-            return self._attempt(mapper, models, n, image_ids, data, k_known is None, log_path, dir_err, init)
+            return self._attempt(mapper, models, n, image_ids, data, k_known is None, log_path, init)
 
         best: _Attempt | None = None
         if not use_ff:
@@ -308,14 +307,13 @@ class SfmStage(Stage):
         data: Any,
         focal_estimated: bool,
         log_path: Path,
-        max_dir_err: float,
         init: str = "essential",
     ) -> _Attempt:
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
         with colmap_log(log_path):  # the focal-sensitivity bundle adjustments log through glog
-            values = self._measure(rec, n, image_ids, data, focal_estimated, max_dir_err)
+            values = self._measure(rec, n, image_ids, data, focal_estimated)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
     def _measure(
@@ -325,18 +323,17 @@ class SfmStage(Stage):
         image_ids: list[int],
         data: Any,
         focal_estimated: bool,
-        max_dir_err: float,
     ) -> dict[str, float]:
         cam = next(iter(rec.cameras.values()))
-        consistency, _ = chk.pair_consistency(
+        witnesses = chk.pair_witnesses(
             rec,
             image_ids,
             data.keypoints,
             data.matches,
-            max_dir_err=max_dir_err,
             h_ratios={(t["i"], t["j"]): t["h_ratio"] for t in data.two_view},
             max_h_ratio=self.config.pair_max_h_ratio,
         )
+        consistency = chk.pair_consistency(witnesses, self.config.pair_min_explained_share)
         values = {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.fov_deg(cam),
