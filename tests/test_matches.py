@@ -42,6 +42,59 @@ def test_descriptor_matching_recovers_a_permutation_and_drops_ambiguous():
     assert len(m2) == 150
 
 
+
+def test_ratio_test_applies_in_both_directions():
+    """Descriptor 0 of the first image has a near twin (row 1): the second image's match of row 0 is then
+    ambiguous seen from the second image, and the cross-check drops it as COLMAP's does."""
+    rng = np.random.default_rng(2)
+    d1 = rng.normal(size=(100, 128)).astype(np.float32)
+    d1[1] = d1[0] + rng.normal(scale=0.05, size=128)
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    d2 = d1[[0] + list(range(2, 100))] + rng.normal(scale=0.02, size=(99, 128)).astype(np.float32)
+    d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
+    one_way = sift.match_descriptors(d1, d2, 0.8, mutual=False)
+    assert [0, 0] in one_way.tolist()  # forward, row 0's nearest (d2[0]) is unambiguous
+    both = sift.match_descriptors(d1, d2, 0.8)
+    assert [0, 0] not in both.tolist() and len(both) == 98
+    assert np.array_equal(both[:, 1] + 1, both[:, 0])  # the other 98 are right
+
+
+def test_matching_equals_a_brute_force_two_sided_ratio_test():
+    rng = np.random.default_rng(3)
+    d1 = rng.normal(size=(300, 64)).astype(np.float32)
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    d2 = d1[rng.permutation(300)[:250]] + rng.normal(scale=0.08, size=(250, 64)).astype(np.float32)
+    d2 = np.concatenate([d2, d2[:40] + rng.normal(scale=0.02, size=(40, 64)).astype(np.float32)])
+    d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
+    dist = np.linalg.norm(d1[:, None] - d2[None], axis=2)
+
+    def nearest(dm: np.ndarray) -> np.ndarray:
+        order = np.argsort(dm, axis=1)
+        r = np.arange(len(dm))
+        return np.where(dm[r, order[:, 0]] < 0.8 * dm[r, order[:, 1]], order[:, 0], -1)
+
+    fwd, back = nearest(dist), nearest(dist.T)
+    expected = [[i, j] for i, j in enumerate(fwd) if j >= 0 and back[j] == i]
+    got = sift.match_descriptors(d1, d2, 0.8)
+    assert 100 < len(expected) < 250  # the premise: the ratio test drops some in each direction
+    assert got.tolist() == expected
+
+
+@pytest.mark.parametrize("upscale_below", [0, 1000])
+def test_sift_keypoints_use_colmap_pixel_centres(upscale_below):
+    """Isolated Gaussian blobs at known sub-pixel centres (cv2 convention: pixel centres at integers) are
+    found at centre + 0.5 (COLMAP's convention) within 0.05 px, with and without our 2x upsampling."""
+    h, w = 240, 320
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    centres = [(40.3, 50.7), (160.0, 120.0), (250.6, 60.2), (90.45, 190.8), (270.2, 180.35)]
+    img = np.full((h, w), 40.0)
+    for cx, cy in centres:
+        img += 180.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 3.0**2))
+    f = sift.detect(np.clip(img, 0, 255).astype(np.uint8), 1000, upscale_below=upscale_below)
+    for cx, cy in centres:
+        d = np.linalg.norm(f.keypoints - np.array([cx + 0.5, cy + 0.5]), axis=1)
+        assert d.min() < 0.05, (cx, cy, d.min())
+
 def test_sift_on_a_shifted_image_matches_with_the_known_shift():
     img = _texture()
     shifted = np.roll(img, (5, 9), axis=(0, 1))

@@ -40,8 +40,11 @@ def detect(
     if desc is None or not kps:
         z = np.zeros((0,), np.float32)
         return SiftFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), z, z)
-    # cv2 pixel centres are at integers; COLMAP's at +0.5. Upsampled coordinates map back as (x + 0.5) / up.
-    pts = (np.array([k.pt for k in kps], dtype=np.float32) + 0.5) / up
+    # OpenCV's SIFT doubles the image (bilinear, pixel centres at integers) and halves the coordinates it
+    # finds there, which puts them 0.25 px right of and below where they are in its input; COLMAP's pixel
+    # centres are at +0.5 and our 2x upsampling maps back as (x + 0.25) / up. Measured against pycolmap's SIFT
+    # on the same frames, these coordinates agree to 0.01 px (they were 0.25 px off with + 0.5).
+    pts = (np.array([k.pt for k in kps], dtype=np.float32) + 0.25) / up
     desc = desc.astype(np.float32)
     desc /= np.maximum(desc.sum(axis=1, keepdims=True), 1e-12)  # RootSIFT: L1-normalise then sqrt
     desc = np.sqrt(desc)
@@ -52,23 +55,35 @@ def detect(
     return SiftFeatures(feats.keypoints[keep], feats.descriptors[keep], feats.scales[keep], feats.oris[keep])
 
 
-def match_descriptors(d1: np.ndarray, d2: np.ndarray, ratio: float, mutual: bool = True) -> np.ndarray:
-    """Nearest neighbours of unit descriptors (K1, D) and (K2, D) with a ratio test on distances and an
-    optional mutual check. Returns (M, 2) int32 index pairs.
+def _distance(sim: np.ndarray) -> np.ndarray:
+    """Euclidean distance of unit vectors from their cosine similarity."""
+    return np.sqrt(np.maximum(2.0 - 2.0 * sim, 0.0))
 
-    The mutual check compares each row's best similarity with its column's maximum (a contiguous reduction)
-    instead of a column argmax, which is ~10x slower in numpy and torch."""
+
+def match_descriptors(d1: np.ndarray, d2: np.ndarray, ratio: float, mutual: bool = True) -> np.ndarray:
+    """Nearest neighbours of unit descriptors (K1, D) and (K2, D) with Lowe's ratio test on distances (the
+    nearest below ``ratio`` times the second nearest). Returns (M, 2) int32 index pairs.
+
+    ``mutual``: the match must also be the nearest neighbour in the other direction and pass the ratio test
+    there (COLMAP's cross-check). A mutual-nearest check without the reverse ratio test lets through ~50 %
+    more wrong matches (320 x 240 orbit, same features and pairs: 10.6 % vs 6.7 % of matches over 1.5 px
+    from the true epipolar line). Only row reductions and column maxima are used; a column argmax is ~10x
+    slower in numpy."""
     if len(d1) < 2 or len(d2) < 2:
         return np.zeros((0, 2), np.int32)
     sim = np.ascontiguousarray(d1, np.float32) @ np.ascontiguousarray(d2, np.float32).T
     rows = np.arange(len(d1))
     best = np.argmax(sim, axis=1)
     s1 = sim[rows, best]
-    ok = s1 >= sim.max(axis=0)[best] if mutual else np.ones(len(d1), bool)
-    sim[rows, best] = -np.inf
-    s2 = sim.max(axis=1)
-    # unit vectors: distance = sqrt(2 - 2 cos)
-    ok &= np.sqrt(np.maximum(2.0 - 2.0 * s1, 0.0)) < ratio * np.sqrt(np.maximum(2.0 - 2.0 * s2, 0.0))
+    top = s1 >= sim.max(axis=0)[best]  # row i is its nearest column's nearest row
+    sim[rows, best] = -np.inf  # every row's nearest
+    ok = _distance(s1) < ratio * _distance(sim.max(axis=1))
+    if mutual:
+        # The second nearest row of a mutual match's column: the column maximum of what is left, or the
+        # nearest of another row that also points at this column (masked above).
+        second = sim.max(axis=0)
+        np.maximum.at(second, best[~top], s1[~top])
+        ok &= top & (_distance(s1) < ratio * _distance(second[best]))
     idx = np.nonzero(ok)[0]
     return np.stack([idx, best[idx]], axis=1).astype(np.int32)
 

@@ -1,6 +1,6 @@
 """The ``matches`` stage: an ensemble of matchers whose verified correspondences merge into one set of tracks.
 
-Backends (config ``backends``): ``sift`` (OpenCV RootSIFT, ratio test + mutual check, on the selected pairs),
+Backends (config ``backends``): ``sift`` (OpenCV RootSIFT, ratio test both ways as COLMAP's cross-check, on the selected pairs),
 ``klt`` (pyramidal LK with a forward-backward check, ordered frames only) and ``lightglue`` (kornia, local
 weights only). Pairs: a sequential window plus retrieval loop closures for ordered frames, exhaustive for small or
 unordered sets. Keypoints inside movable-object masks (optional ``masks`` stage) are dropped. Every pair is
@@ -163,7 +163,7 @@ def verify_merged(
 @register
 class MatchesStage(Stage):
     name = "matches"
-    version = 2
+    version = 3
     requires = ("ingest",)
     optional = ("prefilter", "masks")
     Config = Config
