@@ -50,7 +50,7 @@ def test_ratio_test_applies_in_both_directions():
     d1 = rng.normal(size=(100, 128)).astype(np.float32)
     d1[1] = d1[0] + rng.normal(scale=0.05, size=128)
     d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
-    d2 = d1[[0] + list(range(2, 100))] + rng.normal(scale=0.02, size=(99, 128)).astype(np.float32)
+    d2 = d1[[0, *range(2, 100)]] + rng.normal(scale=0.02, size=(99, 128)).astype(np.float32)
     d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
     one_way = sift.match_descriptors(d1, d2, 0.8, mutual=False)
     assert [0, 0] in one_way.tolist()  # forward, row 0's nearest (d2[0]) is unambiguous
