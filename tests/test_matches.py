@@ -42,7 +42,6 @@ def test_descriptor_matching_recovers_a_permutation_and_drops_ambiguous():
     assert len(m2) == 150
 
 
-
 def test_ratio_test_applies_in_both_directions():
     """Descriptor 0 of the first image has a near twin (row 1): the second image's match of row 0 is then
     ambiguous seen from the second image, and the cross-check drops it as COLMAP's does."""
@@ -94,6 +93,7 @@ def test_sift_keypoints_use_colmap_pixel_centres(upscale_below):
     for cx, cy in centres:
         d = np.linalg.norm(f.keypoints - np.array([cx + 0.5, cy + 0.5]), axis=1)
         assert d.min() < 0.05, (cx, cy, d.min())
+
 
 def test_sift_on_a_shifted_image_matches_with_the_known_shift():
     img = _texture()
