@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from stages.common.usac import find_fundamental, find_homography
 
 
 @dataclass(frozen=True)
@@ -44,22 +45,15 @@ def verify_pair(p1: np.ndarray, p2: np.ndarray, params: VerifyParams) -> TwoView
     none = TwoView(np.zeros(m, bool), None, 0.0)
     if m < max(params.min_inliers, 8):
         return none
-    f, mask = cv2.findFundamentalMat(
-        p1.astype(np.float64),
-        p2.astype(np.float64),
-        cv2.USAC_MAGSAC,
-        params.max_error,
-        params.confidence,
-        params.max_iters,
+    f, mask = find_fundamental(
+        p1.astype(np.float64), p2.astype(np.float64), params.max_error, params.confidence, params.max_iters
     )
     if f is None or mask is None or f.shape != (3, 3):
         return none
     inl = mask.ravel().astype(bool)
     if inl.sum() < params.min_inliers:
         return TwoView(np.zeros(m, bool), None, 0.0)
-    _, hmask = cv2.findHomography(
-        p1, p2, cv2.USAC_MAGSAC, params.max_error * 2, None, params.max_iters, params.confidence
-    )
+    _, hmask = find_homography(p1, p2, params.max_error * 2, params.confidence, params.max_iters)
     h_in = 0 if hmask is None else int(hmask.ravel().sum())
     return TwoView(inl, f, h_in / max(int(inl.sum()), 1))
 

@@ -37,6 +37,7 @@ import pycolmap
 
 from stages.common.cv_rng import seed_for_pair
 from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
+from stages.common.usac import find_essential
 
 
 @dataclass(frozen=True)
@@ -149,7 +150,7 @@ def pair_witnesses(
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
         seed_for_pair(i, j)  # same pair, same USAC estimate
-        e, mask = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.USAC_MAGSAC, 0.999, thr)
+        e, mask = find_essential(x1, x2, np.eye(3), thr)
         if e is None or e.shape != (3, 3):
             continue
         n_in, r, t, _ = cv2.recoverPose(e, x1, x2, np.eye(3), mask=mask)

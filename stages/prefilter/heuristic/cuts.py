@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stages.common.usac import find_fundamental
 from stages.ingest.media import probe, read_frames
 from stages.prefilter.heuristic.flow import dis_flow, warp_back
 
@@ -83,6 +84,6 @@ def shares_scene(a: np.ndarray, b: np.ndarray, *, min_inliers: int) -> tuple[boo
         return False, len(good)
     pa = np.float32([ka[m.queryIdx].pt for m in good])
     pb = np.float32([kb[m.trainIdx].pt for m in good])
-    F, inl = cv2.findFundamentalMat(pa, pb, cv2.USAC_MAGSAC, 1.5, 0.999, 2000)
+    F, inl = find_fundamental(pa, pb, 1.5)
     n = int(inl.sum()) if F is not None and inl is not None else 0
     return n >= min_inliers, n

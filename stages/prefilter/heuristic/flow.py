@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stages.common.usac import find_essential, find_fundamental
+
 _DIS: dict[int, cv2.DISOpticalFlow] = {}
 
 
@@ -71,11 +73,11 @@ def fit_geometry(
     if focal_frac is not None:
         f = focal_frac * max(h, w)
         K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
-        E, fin = cv2.findEssentialMat(p0, p1, K, cv2.USAC_MAGSAC, 0.999, threshold_px)
+        E, fin = find_essential(p0, p1, K, threshold_px)
         Ki = np.linalg.inv(K)
         F = Ki.T @ E[:3] @ Ki if E is not None and E.shape[0] >= 3 else None
     else:
-        F, fin = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
+        F, fin = find_fundamental(p0, p1, threshold_px)
     h_ratio = float(hin.mean()) if hin is not None else 0.0
     f_ratio = float(fin.mean()) if fin is not None and F is not None and F.shape == (3, 3) else 0.0
     if H is not None and h_ratio >= homography_ratio * f_ratio:

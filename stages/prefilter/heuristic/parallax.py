@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stages.common.usac import find_fundamental
+
 _LK = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
 
 
@@ -76,7 +78,7 @@ def pair_parallax(
     motion = cell_balanced_median(p0, np.linalg.norm(p1 - p0, axis=1), size)
     if len(p0) < 15 or motion < 1e-6:
         return motion, 0.0
-    F, inl = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
+    F, inl = find_fundamental(p0, p1, threshold_px)
     if F is None or inl is None or inl.sum() < 12:
         return motion, 0.0
     q0, q1 = p0[inl.ravel() == 1], p1[inl.ravel() == 1]
