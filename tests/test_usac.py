@@ -55,8 +55,11 @@ def test_homography_and_essential_wrappers_estimate_a_known_motion():
     x2 = x2[:, :2] / x2[:, 2:]
     e, mask = find_essential(x1, x2, k, 1.0)
     assert e is not None and mask.sum() >= 295
-    n, r, t, _ = cv2.recoverPose(e[:3], x1, x2, k, mask=mask)
+    n_front, r, t, _ = cv2.recoverPose(e[:3], x1, x2, k, mask=mask)
+    assert n_front >= 295
     assert np.degrees(np.arccos(np.clip((np.trace(r @ rot.T) - 1) / 2, -1, 1))) < 0.5
+    t_true = np.array([0.5, 0.0, 0.1]) / np.linalg.norm([0.5, 0.0, 0.1])
+    assert np.degrees(np.arccos(np.clip(float(t.ravel() @ t_true), -1, 1))) < 1.0
     plane = np.c_[rng.uniform(-2, 2, (200, 2)), np.full(200, 5.0)]  # z = 5 plane: a homography explains it
     y1 = plane @ k.T
     y2 = (plane @ rot.T + np.array([0.5, 0.0, 0.1])) @ k.T
