@@ -106,7 +106,7 @@ def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path
 
 
 def _bent(rec: pycolmap.Reconstruction) -> pycolmap.Reconstruction:
-    """A copy of ``rec`` whose path bends: the second half of its frames turn 10 degrees about the world origin."""
+    """A copy of ``rec`` whose path bends: the second half of its frames turn 10 degrees about their own centres."""
     bent = pycolmap.Reconstruction(rec)
     turn = pycolmap.Rotation3d(np.array([0.0, np.sin(np.radians(5)), 0.0, np.cos(np.radians(5))]))
     for iid in sorted(bent.images)[len(bent.images) // 2 :]:

@@ -314,8 +314,8 @@ def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Recons
 def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 1000) -> float:
     """min(median error at f / factor, at factor x f) / median error at f; see the module doc.
 
-    The three bundle adjustments run on at most ``max_points`` of the model's points, spread over the
-    images (a median over thousands of observations does not need them all). On the SfM benchmark's
+    The three bundle adjustments run on at most ``max_points`` of the model's points, evenly spaced by
+    point id (:func:`subsampled`; a median over thousands of observations does not need them all). On the SfM benchmark's
     models, 1,000 points give the value of 3,000 within 4 % (KITTI 1.000 vs 1.002, static-forward 1.003 vs
     0.998, dynamic-people 1.135 vs 1.153) in a third to a quarter of the time (fox 1.21 -> 0.33 s)."""
     floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
