@@ -187,21 +187,14 @@ def dynamic_people_gt_masked(synth, tmp_path_factory):
 
 @pytest.mark.slow
 def test_dynamic_people_with_gt_masks_is_exported_accurately(dynamic_people_gt_masked):
-    """With the movers masked exactly, dynamic-people is a static scene to the mapper: it must be exported,
-    with the real cases' bar (AUC@3 >= 60, AUC@30 >= 95). Measured 70.0 / 97.0 (matches v3): rotations
-    within 0.7 deg, translation directions 1.4 deg off at the median, with the focal length 2.4 % long."""
+    """With the movers masked exactly, dynamic-people is a static scene to the mapper: issue 4's bar is
+    AUC@3 >= 80. Before sfm version 8 it gave 70.0 / 97.0: 2.4 % of the matches were 1-4 px wrong, and the
+    squared-loss bundle adjustment let them bend every translation direction by ~1 deg and lengthen the
+    focal length by 2.4 %. With the robust final refinement: 100.0 / 100.0, focal length within 0.3 %."""
     row, m = dynamic_people_gt_masked
     assert row["status"] == "ok", (row["reason"], row["error"])
-    assert m.auc3 >= 60 and m.auc30 >= 95, (m.auc3, m.auc30)
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(reason="issue 4: AUC@3 >= 80 with GT masks is not met (70.0, focal length 2.4 % long)", strict=False)
-def test_dynamic_people_with_gt_masks_meets_the_issue_bar(dynamic_people_gt_masked):
-    """Issue 4's acceptance bar, AUC@3 >= 80. Met before matches v3 on this seed (84.4) while seeds 1-4 gave
-    100 / 56 / 61 / 86, all exported; with the two-sided ratio test they give 100 / rejected / 67 / 94."""
-    row, m = dynamic_people_gt_masked
-    assert row["status"] == "ok" and m.auc3 >= 80, (row["status"], m and m.auc3)
+    assert m.auc3 >= 90 and m.auc30 >= 98, (m.auc3, m.auc30)
+    assert 0.0 < row["refine_dropped_share"] < 0.15
 
 
 @pytest.mark.slow

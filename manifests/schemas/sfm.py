@@ -29,6 +29,7 @@ SFM = register_schema(
         pa.field("movers", pa.bool_()),  # movers seen upstream (the other mapper cross-checks the model)
         pa.field("mapper_agreement", pa.float64()),  # pairs agreeing with the other mapper (null: not run)
         pa.field("focal_sensitivity", pa.float64()),  # error rise at a 25 % wrong focal (null: focal given)
+        pa.field("refine_dropped_share", pa.float64()),  # observations the robust final refinement dropped
         pa.field("failed_check", pa.string()),  # name of the first failed check (rejected rows)
         pa.field("failed_value", pa.float64()),
         pa.field("checks", pa.string()),  # JSON {check: value}

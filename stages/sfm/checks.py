@@ -38,6 +38,7 @@ import pycolmap
 from stages.common.cv_rng import seed_for_pair
 from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
 from stages.common.usac import find_essential
+from stages.sfm.refine import observation_residuals
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,7 @@ def distortion_ratio(camera: pycolmap.Camera) -> float:
 
 
 def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 20000, seed: int = 0) -> float:
-    centres = {iid: np.asarray(im.projection_center()) for iid, im in rec.images.items()}
+    centres = {iid: np.asarray(rec.images[iid].projection_center()) for iid in rec.reg_image_ids()}
     ids = list(rec.points3D.keys())
     if not ids:
         return 0.0
@@ -258,26 +259,7 @@ def _median_depths(rec: pycolmap.Reconstruction) -> dict[int, float]:
 def observation_errors(rec: pycolmap.Reconstruction) -> np.ndarray:
     """(M,) reprojection error, pixels, of every observation of every 3D point (1e3 for a point behind
     its camera)."""
-    per_image: dict[int, tuple[list[np.ndarray], list[int]]] = {}
-    for p in rec.points3D.values():
-        for el in p.track.elements:
-            xs, idx = per_image.setdefault(el.image_id, ([], []))
-            xs.append(p.xyz)
-            idx.append(el.point2D_idx)
-    out = []
-    for iid, (xs, idx) in per_image.items():
-        image = rec.images[iid]
-        cam = rec.cameras[image.camera_id]
-        pose = cam_from_world(image)
-        xc = np.asarray(xs) @ pose[:, :3].T + pose[:, 3]
-        uv = np.array([image.points2D[i].xy for i in idx])
-        err = np.full(len(xc), 1e3)
-        front = xc[:, 2] > 1e-9
-        if front.any():
-            proj = np.asarray(cam.img_from_cam(xc[front])).reshape(-1, 2)
-            err[front] = np.linalg.norm(proj - uv[front], axis=1)
-        out.append(err)
-    return np.concatenate(out) if out else np.zeros(0)
+    return observation_residuals(rec)[3]
 
 
 def _adjusted_with_focal(rec: pycolmap.Reconstruction, factor: float) -> pycolmap.Reconstruction:

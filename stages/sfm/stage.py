@@ -31,6 +31,7 @@ from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, make_initialiser
 from stages.sfm.mapper import MapperParams, colmap_log, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
+from stages.sfm.refine import RefineParams, refine
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,10 @@ class Config(StageConfig):
     ba_skip_redundant_points: bool = True  #: incremental mapper: global BAs skip redundant 3D points
     num_threads: int = 2  #: COLMAP threads
     seed: int = 0  #: RANSAC / mapper seed
+    refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
+    refine_filter_factor: float = 6.0  #: refinement: drop observations beyond this many median errors
+    refine_loss_factor: float = 3.0  #: refinement: Cauchy loss scale, in median errors
+    refine_min_filter_px: float = 0.5  #: refinement: never drop observations within this many pixels
     min_registered_ratio: float = 0.995  #: check: registered / frames
     min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees
     max_fov_deg: float = 120.0  #: check
@@ -140,7 +145,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 7
+    version = 8
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -312,8 +317,23 @@ class SfmStage(Stage):
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
-        with colmap_log(log_path):  # the focal-sensitivity bundle adjustments log through glog
+        cfg = self.config
+        with colmap_log(log_path):  # the refinement's and focal-sensitivity's bundle adjustments log through glog
+            report = refine(
+                rec,
+                RefineParams(
+                    # initialiser poses kept as given (sfm.refine = false) are not adjusted here either
+                    cfg.refine_rounds if cfg.refine or not init.startswith("feed-forward") else 0,
+                    cfg.refine_filter_factor,
+                    cfg.refine_loss_factor,
+                    cfg.refine_min_filter_px,
+                    refine_intrinsics=focal_estimated,
+                    refine_principal_point=cfg.refine_principal_point,
+                ),
+            )
+            log.debug("%s model refined: %s", mapper, report)
             values = self._measure(rec, n, image_ids, data, focal_estimated)
+        values["refine_dropped_share"] = report.n_dropped / max(1, report.n_observations)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
     def _measure(
