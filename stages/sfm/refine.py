@@ -46,7 +46,7 @@ class RefineParams:
     min_frame_observations: int = 15
     function_tolerance: float = 1e-5
     max_iterations: int = 50
-    scale_points: int = 2000
+    scale_points: int = 1000
     refine_intrinsics: bool = True
     refine_principal_point: bool = False
 
@@ -103,7 +103,7 @@ def observation_residuals(
     return pid_a, iid_a, k_a, err
 
 
-def median_error(rec: pycolmap.Reconstruction, max_points: int = 2000) -> tuple[float, int]:
+def median_error(rec: pycolmap.Reconstruction, max_points: int = 1000) -> tuple[float, int]:
     """Median reprojection error (pixels) over the observations of at most ``max_points`` 3D points, evenly
     spaced by id (deterministic; a median needs no more), and the model's observation count."""
     ids = sorted(rec.point3D_ids())

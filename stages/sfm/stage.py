@@ -1,6 +1,7 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
 global mapper with one shared camera per clip, optional initialisation from an initialiser (reference scene;
-a feed-forward network later), heuristic checks, and the registered frames exported as a unified-layout scene.
+a feed-forward network later), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
+checks, and the registered frames exported as a unified-layout scene.
 
 Artifacts: ``database.db``, ``sparse/`` (COLMAP binary model), ``colmap.log``, ``scene/`` (undistorted images,
 PINHOLE intrinsics with pixel centres at integers, camera-from-world poses in OpenCV axes, sources) and
