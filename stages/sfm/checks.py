@@ -38,7 +38,7 @@ import pycolmap
 from stages.common.cv_rng import seed_for_pair
 from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
 from stages.common.usac import find_essential
-from stages.sfm.refine import observation_residuals
+from stages.sfm.refine import observation_residuals, spread_point_ids
 
 
 @dataclass(frozen=True)
@@ -282,12 +282,11 @@ def _adjusted_with_focal(rec: pycolmap.Reconstruction, factor: float) -> pycolma
 def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Reconstruction:
     """``rec`` itself when it has at most ``max_points`` 3D points, else a copy keeping an even spread of
     them (evenly spaced point ids, deterministic); cameras and poses are unchanged."""
-    ids = sorted(rec.point3D_ids())
-    if len(ids) <= max_points:
+    if rec.num_points3D() <= max_points:
         return rec
-    keep = {ids[i] for i in np.linspace(0, len(ids) - 1, max_points).round().astype(int)}
+    keep = set(spread_point_ids(rec, max_points))
     out = pycolmap.Reconstruction(rec)
-    for pid in ids:
+    for pid in list(out.point3D_ids()):
         if pid not in keep:
             out.delete_point3D(pid)
     return out

@@ -22,14 +22,11 @@ its pose unless the filter takes half of them.)
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pycolmap
-
-log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -103,13 +100,19 @@ def observation_residuals(
     return pid_a, iid_a, k_a, err
 
 
-def median_error(rec: pycolmap.Reconstruction, max_points: int = 1000) -> tuple[float, int]:
-    """Median reprojection error (pixels) over the observations of at most ``max_points`` 3D points, evenly
-    spaced by id (deterministic; a median needs no more), and the model's observation count."""
+def spread_point_ids(rec: pycolmap.Reconstruction, max_points: int) -> list[int]:
+    """All 3D point ids of ``rec`` when there are at most ``max_points``, else ``max_points`` of them evenly
+    spaced by id (deterministic), ascending."""
     ids = sorted(rec.point3D_ids())
-    if len(ids) > max_points:
-        ids = [ids[i] for i in np.linspace(0, len(ids) - 1, max_points).round().astype(int)]
-    err = observation_residuals(rec, ids)[3]
+    if len(ids) <= max_points:
+        return ids
+    return [ids[i] for i in np.linspace(0, len(ids) - 1, max_points).round().astype(int)]
+
+
+def median_error(rec: pycolmap.Reconstruction, max_points: int = 1000) -> tuple[float, int]:
+    """Median reprojection error (pixels) over the observations of at most ``max_points`` 3D points
+    (:func:`spread_point_ids`; a median needs no more), and the model's observation count."""
+    err = observation_residuals(rec, spread_point_ids(rec, max_points))[3]
     return (float(np.median(err)) if len(err) else 0.0), rec.compute_num_observations()
 
 
@@ -157,6 +160,4 @@ def refine(rec: pycolmap.Reconstruction, p: RefineParams) -> RefineReport:
         opts.ceres.solver_options.max_num_iterations = p.max_iterations
         pycolmap.bundle_adjustment(rec, opts)
         s = median_error(rec, p.scale_points)[0]
-    report = RefineReport(n_obs, scale, n_dropped, n_dereg, s)
-    log.debug("refine: %s", report)
-    return report
+    return RefineReport(n_obs, scale, n_dropped, n_dereg, s)
