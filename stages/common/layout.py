@@ -23,7 +23,8 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -92,14 +93,29 @@ def commit_dir(tmp: Path, target: Path) -> None:
         os.replace(tmp, target)
 
 
-def _write_mask_dir(d: Path, names: Sequence[str], masks: np.ndarray) -> None:
+def _each(fn: Callable[[int], None], n: int, threads: int) -> None:
+    """``fn(0) ... fn(n - 1)`` on ``threads`` threads (OpenCV's codecs release the GIL); raises the first error."""
+    if threads <= 1 or n <= 1:
+        for k in range(n):
+            fn(k)
+        return
+    with ThreadPoolExecutor(threads) as pool:
+        for _ in pool.map(fn, range(n)):
+            pass
+
+
+def _write_mask_dir(d: Path, names: Sequence[str], masks: np.ndarray, threads: int = 1) -> None:
     d.mkdir()
-    for name, m in zip(names, masks, strict=True):
-        cv2.imwrite(str(d / (Path(name).stem + ".png")), np.where(m, 255, 0).astype(np.uint8))
+
+    def one(k: int) -> None:
+        cv2.imwrite(str(d / (Path(names[k]).stem + ".png")), np.where(masks[k], 255, 0).astype(np.uint8))
+
+    _each(one, len(names), threads)
 
 
-def write_scene(target: str | Path, scene: Scene) -> Path:
-    """Write ``scene`` to ``target`` atomically (a temp dir renamed into place)."""
+def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
+    """Write ``scene`` to ``target`` atomically (a temp dir renamed into place); per-frame files are encoded
+    on ``threads`` threads."""
     scene.validate()
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -108,19 +124,27 @@ def write_scene(target: str | Path, scene: Scene) -> Path:
         names = list(scene.image_names)
         if scene.images is not None:
             (tmp / "images").mkdir()
-            for name, img in zip(names, scene.images, strict=True):
-                bgr = cv2.cvtColor(np.asarray(img, dtype=np.uint8), cv2.COLOR_RGB2BGR)
-                if not cv2.imwrite(str(tmp / "images" / name), bgr):
-                    raise LayoutError(f"could not write image {name}")
+            images = scene.images
+
+            def write_image(k: int) -> None:
+                bgr = cv2.cvtColor(np.asarray(images[k], dtype=np.uint8), cv2.COLOR_RGB2BGR)
+                if not cv2.imwrite(str(tmp / "images" / names[k]), bgr):
+                    raise LayoutError(f"could not write image {names[k]}")
+
+            _each(write_image, len(names), threads)
         if scene.depths is not None:
             (tmp / "depths").mkdir()
-            for name, depth in zip(names, scene.depths, strict=True):
-                d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
-                write_depth_exr(tmp / "depths" / (Path(name).stem + ".exr"), d)
+            depths = scene.depths
+
+            def write_depth(k: int) -> None:
+                d = np.where(np.isfinite(depths[k]) & (depths[k] > 0), depths[k], 0).astype(np.float32)
+                write_depth_exr(tmp / "depths" / (Path(names[k]).stem + ".exr"), d)
+
+            _each(write_depth, len(names), threads)
         if scene.masks is not None:
-            _write_mask_dir(tmp / "masks", names, scene.masks)
+            _write_mask_dir(tmp / "masks", names, scene.masks, threads)
         if scene.dynamic_masks is not None:
-            _write_mask_dir(tmp / "dynamic_masks", names, scene.dynamic_masks)
+            _write_mask_dir(tmp / "dynamic_masks", names, scene.dynamic_masks, threads)
         (tmp / "image_names.json").write_text(json.dumps(names))
         np.save(tmp / "cam_from_worlds.npy", np.asarray(scene.cam_from_worlds, dtype=np.float64))
         np.save(tmp / "intrinsics.npy", np.asarray(scene.intrinsics, dtype=np.float64))

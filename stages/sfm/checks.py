@@ -9,7 +9,8 @@ Definitions (all on the clip's shared camera, the largest model):
 - ``homography_ratio``: median over verified pairs of (homography inliers / fundamental inliers), from the
   matches stage; near 1 when every pair is explained by a homography: pure rotation (or a planar scene), where
   depth is unobservable. Checked before mapping.
-- ``median_parallax_deg``: median over 3D points of the widest angle between the rays of its observations.
+- ``median_parallax_deg``: median over 3D points (2,000 of them, evenly spaced by id) of the widest angle
+  between the rays of its observations.
 - ``pair_consistency``: share of verified image pairs (up to a cap, most matches first) whose matches the
   model's relative pose explains nearly as well as the pair's own essential matrix (USAC, on the refined
   camera) does: at least 85 % as many matches within 1.5 px (Sampson distance).
@@ -29,6 +30,7 @@ Definitions (all on the clip's shared camera, the largest model):
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -76,13 +78,13 @@ def distortion_ratio(camera: pycolmap.Camera) -> float:
     return abs(r_d - r_u) / max(r_d, 1e-9)
 
 
-def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 20000, seed: int = 0) -> float:
+def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 2000) -> float:
+    """Median over at most ``max_points`` 3D points (:func:`spread_point_ids`) of the widest angle, degrees,
+    between the rays of a point's observations (registered frames only)."""
     centres = {iid: np.asarray(rec.images[iid].projection_center()) for iid in rec.reg_image_ids()}
-    ids = list(rec.points3D.keys())
+    ids = spread_point_ids(rec, max_points)
     if not ids:
         return 0.0
-    if len(ids) > max_points:
-        ids = list(np.random.default_rng(seed).choice(ids, max_points, replace=False))
     angles = np.empty(len(ids))
     for k, pid in enumerate(ids):
         p = rec.points3D[int(pid)]
@@ -125,6 +127,7 @@ def pair_witnesses(
     h_ratios: dict[tuple[int, int], float] | None = None,
     max_h_ratio: float = 0.85,
     threshold_px: float = 1.5,
+    threads: int = 2,
 ) -> list[PairWitness]:
     """Verified pairs (most matches first, up to ``max_pairs``, both frames registered) with their own
     relative pose (USAC essential matrix on the model's refined camera) set beside the model's.
@@ -145,31 +148,33 @@ def pair_witnesses(
         and (h_ratios is None or h_ratios.get(p, 0.0) < max_h_ratio)
     ]
     cand.sort(reverse=True)
-    out = []
-    for _, (i, j) in cand[:max_pairs]:
+
+    def witness(pair: tuple[int, int]) -> PairWitness | None:
+        i, j = pair
         m = matches[(i, j)]
         x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
         x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
-        seed_for_pair(i, j)  # same pair, same USAC estimate
+        seed_for_pair(i, j)  # same pair, same USAC estimate, whichever thread runs it
         e, mask = find_essential(x1, x2, np.eye(3), thr)
         if e is None or e.shape != (3, 3):
-            continue
+            return None
         n_in, r, t, _ = cv2.recoverPose(e, x1, x2, np.eye(3), mask=mask)
         if n_in < max(min_matches // 2, min_inlier_share * len(m)):
-            continue
+            return None
         rel = relative_pose(cam_from_world(rec.images[image_ids[i]]), cam_from_world(rec.images[image_ids[j]]))
-        out.append(
-            PairWitness(
-                i,
-                j,
-                len(m),
-                sampson_inliers(e, x1, x2, thr),
-                sampson_inliers(essential_from_pose(rel), x1, x2, thr),
-                float(rotation_angle_deg(rel[:, :3].T @ r)),
-                float(angle_between_deg(rel[:, 3], t.ravel())),
-            )
+        return PairWitness(
+            i,
+            j,
+            len(m),
+            sampson_inliers(e, x1, x2, thr),
+            sampson_inliers(essential_from_pose(rel), x1, x2, thr),
+            float(rotation_angle_deg(rel[:, :3].T @ r)),
+            float(angle_between_deg(rel[:, 3], t.ravel())),
         )
-    return out
+
+    pairs = [p for _, p in cand[:max_pairs]]
+    with ThreadPoolExecutor(max(1, threads)) as pool:  # OpenCV's estimators release the GIL
+        return [w for w in pool.map(witness, pairs) if w is not None]
 
 
 def pair_consistency(witnesses: Sequence[PairWitness], min_explained_share: float = 0.85) -> float:

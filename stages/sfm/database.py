@@ -1,13 +1,26 @@
 """Import a clip's keypoints and verified matches into a COLMAP database (one shared camera, one rig, one frame
-per image, as COLMAP >= 3.12 requires) and let COLMAP compute its two-view geometries."""
+per image, as COLMAP >= 3.12 requires), with two-view geometries written from the matches stage's own
+verification (default) or computed by COLMAP's geometric verification.
+
+Our own geometries: every verified pair keeps all its matches (the matches stage's USAC fundamental-matrix
+inliers at 1.5 px) and that F. A pair whose homography explains more than ``max_h_ratio`` of them (COLMAP's
+``max_H_inlier_ratio``) is PLANAR_OR_PANORAMIC, with a homography fitted to its matches, as COLMAP would
+label it; every other pair is UNCALIBRATED. The incremental mapper reads only the matches (it re-estimates
+its initial pair); the global mapper decomposes F (through the camera's K) or H into relative poses.
+COLMAP's own verification re-runs LO-RANSAC for F and H on matches that are already verified, and on a
+planar pair keeps only the homography's inliers: it cost 0.66 s of static-orbit's 2.4 s of sfm and
+1.6 s of fox's 12 s."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pycolmap
 
+from stages.common.cv_rng import seed_for_pair
+from stages.common.usac import find_homography
 from stages.matches.io import MatchesData
 from stages.sfm.mapper import colmap_log
 
@@ -37,11 +50,18 @@ def make_camera(
 
 
 def build_database(
-    path: Path, data: MatchesData, camera: pycolmap.Camera, min_inliers: int = 15, log_path: Path | None = None
+    path: Path,
+    data: MatchesData,
+    camera: pycolmap.Camera,
+    min_inliers: int = 15,
+    log_path: Path | None = None,
+    two_view: Literal["matches", "colmap"] = "matches",
+    max_h_ratio: float = 0.8,
 ) -> list[int]:
-    """Write cameras, rig, frames, images, keypoints and matches, then run COLMAP's geometric verification
-    (which fills ``two_view_geometries`` with calibrated/uncalibrated/planar configurations and relative poses).
-    Returns the image id of every frame, in frame order."""
+    """Write cameras, rig, frames, images, keypoints and matches, then the two-view geometries: ``two_view =
+    "matches"`` from the matches stage's verification (module doc; pairs under ``min_inliers`` left out),
+    ``"colmap"`` by COLMAP's geometric verification (calibrated / uncalibrated / planar configurations and
+    relative poses). Returns the image id of every frame, in frame order."""
     db = pycolmap.Database.open(str(path))
     try:
         cam_id = db.write_camera(camera)
@@ -61,8 +81,13 @@ def build_database(
         for (i, j), m in data.matches.items():
             if len(m):
                 db.write_matches(ids[i], ids[j], np.ascontiguousarray(m, dtype=np.uint32))
+        if two_view == "matches":
+            for (i, j), g in own_two_view_geometries(data, min_inliers, max_h_ratio).items():
+                db.write_two_view_geometry(ids[i], ids[j], g)
     finally:
         db.close()
+    if two_view == "matches":
+        return ids
     tvg = pycolmap.TwoViewGeometryOptions()
     tvg.compute_relative_pose = True
     tvg.min_num_inliers = min_inliers
@@ -70,6 +95,34 @@ def build_database(
     with colmap_log(log_path or path.with_suffix(".log")):
         pycolmap.geometric_verification(str(path), two_view_geometry_options=tvg)
     return ids
+
+
+def own_two_view_geometries(
+    data: MatchesData, min_inliers: int = 15, max_h_ratio: float = 0.8, h_max_error: float = 4.0
+) -> dict[tuple[int, int], pycolmap.TwoViewGeometry]:
+    """COLMAP two-view geometries of the verified pairs (frame-index keys) from the matches stage's own
+    verification; see the module doc. ``h_max_error``: pixels, the homography's RANSAC threshold (COLMAP's
+    default verification threshold)."""
+    stored = {(int(t["i"]), int(t["j"])): t for t in data.two_view}
+    out = {}
+    for (i, j), m in data.matches.items():
+        t = stored.get((i, j))
+        if len(m) < min_inliers or t is None or t.get("F") is None:
+            continue
+        g = pycolmap.TwoViewGeometry()
+        g.inlier_matches = np.ascontiguousarray(m, dtype=np.uint32)
+        g.F = np.asarray(t["F"], dtype=np.float64)
+        g.config = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
+        if float(t.get("h_ratio", 0.0)) > max_h_ratio:
+            p1 = data.keypoints[i][m[:, 0]].astype(np.float64)
+            p2 = data.keypoints[j][m[:, 1]].astype(np.float64)
+            seed_for_pair(i, j)
+            h, _ = find_homography(p1, p2, h_max_error)
+            if h is not None and h.shape == (3, 3):
+                g.H = h
+                g.config = pycolmap.TwoViewGeometryConfiguration.PLANAR_OR_PANORAMIC
+        out[(i, j)] = g
+    return out
 
 
 def max_pair_inliers(path: Path) -> int:

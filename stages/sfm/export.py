@@ -5,14 +5,21 @@ in OUR convention (pixel centres at integers: K_ours = K_colmap with cx, cy minu
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pycolmap
 
+from stages.base import StageError
 from stages.common.layout import Scene, write_scene
 from stages.sfm.checks import cam_from_world
+
+
+class ExportError(StageError):
+    """A registered frame's image cannot be read back from ingest's frames."""
+
 
 #: pycolmap camera models cv2.undistort can invert, and how their extra params map to cv2's (k1, k2, p1, p2, k3).
 _CV_DIST = {
@@ -35,14 +42,15 @@ def pinhole_ours(camera: pycolmap.Camera) -> np.ndarray:
     )
 
 
-def undistort(rgb: np.ndarray, camera: pycolmap.Camera) -> np.ndarray:
-    """(H, W, 3) image of ``camera`` resampled to its pinhole (same K, no distortion), bilinear."""
+def undistort_maps(camera: pycolmap.Camera) -> tuple[np.ndarray, np.ndarray] | None:
+    """(H, W) float32 x and y source maps from ``camera``'s pinhole image into its distorted one; None
+    without distortion."""
     dist = _CV_DIST[camera.model.name](np.asarray(camera.params))
     if not np.any(dist):
-        return rgb
+        return None
     k = pinhole_ours(camera)
     mx, my = cv2.initUndistortRectifyMap(k, dist, None, k, (camera.width, camera.height), cv2.CV_32FC1)
-    return cv2.remap(rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    return mx, my
 
 
 def export_scene(
@@ -53,18 +61,26 @@ def export_scene(
     image_ids: Sequence[int],
     frames_dir: Path,
     extra: dict[str, object],
+    threads: int = 2,
 ) -> int:
-    """Write the registered frames (in frame order) to ``target``; returns how many."""
+    """Write the registered frames (in frame order) to ``target``; returns how many. Frames are read,
+    undistorted and written on ``threads`` threads."""
     reg = set(rec.reg_image_ids())
     keep = [q for q, iid in enumerate(image_ids) if iid in reg]
-    images, poses, ks = [], [], []
-    for q in keep:
-        im = rec.images[image_ids[q]]
-        cam = rec.cameras[im.camera_id]
+    maps = {cid: undistort_maps(cam) for cid, cam in rec.cameras.items()}
+
+    def load(q: int) -> np.ndarray:
         bgr = cv2.imread(str(frames_dir / names[q]), cv2.IMREAD_COLOR)
-        images.append(undistort(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), cam))
-        poses.append(cam_from_world(im))
-        ks.append(pinhole_ours(cam))
+        if bgr is None:
+            raise ExportError(f"{frames_dir / names[q]}: cannot read the frame")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        m = maps[rec.images[image_ids[q]].camera_id]
+        return rgb if m is None else cv2.remap(rgb, m[0], m[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        images = list(pool.map(load, keep))
+    poses = [cam_from_world(rec.images[image_ids[q]]) for q in keep]
+    ks = [pinhole_ours(rec.cameras[rec.images[image_ids[q]].camera_id]) for q in keep]
     scene = Scene(
         image_names=[names[q] for q in keep],
         cam_from_worlds=np.array(poses).reshape(-1, 3, 4),
@@ -73,5 +89,5 @@ def export_scene(
         sources=[sources[q] for q in keep],
         extra=extra,
     )
-    write_scene(target, scene)
+    write_scene(target, scene, threads)
     return len(keep)

@@ -32,7 +32,10 @@ import pycolmap
 @dataclass(frozen=True)
 class RefineParams:
     """See the module doc. ``rounds = 0`` turns the refinement off. ``refine_intrinsics``: the focal length
-    and distortion are free (false with known intrinsics); ``refine_principal_point`` likewise."""
+    and distortion are free (false with known intrinsics); ``refine_principal_point`` likewise.
+    ``function_tolerance``: Ceres stops when a step lowers the cost by less than this share; 1e-4 instead
+    of 1e-5 halved fox's two adjustments (2.4 -> 1.3 s) and moved its focal length by 0.01 px, the medians
+    not at all."""
 
     rounds: int = 2
     filter_factor: float = 6.0
@@ -41,7 +44,7 @@ class RefineParams:
     max_filter_px: float = 4.0
     min_loss_px: float = 0.05
     min_frame_observations: int = 15
-    function_tolerance: float = 1e-5
+    function_tolerance: float = 1e-4
     max_iterations: int = 50
     scale_points: int = 1000
     refine_intrinsics: bool = True

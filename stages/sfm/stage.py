@@ -56,7 +56,9 @@ class Config(StageConfig):
     intrinsics: Literal["estimate", "reference"] = "estimate"  #: reference: known intrinsics from reference_root
     refine: bool = True  #: bundle-adjust initialiser poses (false keeps them, e.g. GT poses)
     init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
-    min_pair_inliers: int = 15  #: COLMAP geometric verification minimum inliers
+    min_pair_inliers: int = 15  #: a verified pair with fewer matches does not reach the mapper
+    two_view: Literal["matches", "colmap"] = "matches"  #: two-view geometries: the matches stage's, or COLMAP's
+    #: geometric verification run again (database module doc)
     init_min_tri_angle: float = 8.0  #: incremental mapper: initial-pair triangulation angle, degrees
     init_max_forward_motion: float = 1.0  #: incremental mapper: initial pair's largest forward share of baseline
     global_ba_growth: float = 1.4  #: incremental mapper: model growth (frames, points) between global BAs
@@ -146,7 +148,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 8
+    version = 9
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -197,7 +199,7 @@ class SfmStage(Stage):
         camera = make_camera(data.width, data.height, k_known, cfg.camera_model, cfg.focal_prior_factor)
         db = out / "database.db"
         log_path = out / "colmap.log"
-        image_ids = build_database(db, data, camera, cfg.min_pair_inliers, log_path)
+        image_ids = build_database(db, data, camera, cfg.min_pair_inliers, log_path, cfg.two_view)
         best_inliers = max_pair_inliers(db)
         params = MapperParams(
             cfg.mapper,
@@ -296,7 +298,7 @@ class SfmStage(Stage):
         rec.write_binary(str(out / "sparse"))
         if cfg.write_scene:
             meta = {"stage": "sfm", "mapper": best.mapper, "init": best.init, "checks": values}
-            export_scene(out / "scene", rec, data.frames, data.sources, image_ids, frames_dir, meta)
+            export_scene(out / "scene", rec, data.frames, data.sources, image_ids, frames_dir, meta, cfg.num_threads)
         if best.failure is not None:
             name, value = best.failure
             return StageResult.rejected(
@@ -353,6 +355,7 @@ class SfmStage(Stage):
             data.matches,
             h_ratios={(t["i"], t["j"]): t["h_ratio"] for t in data.two_view},
             max_h_ratio=self.config.pair_max_h_ratio,
+            threads=self.config.num_threads,
         )
         consistency = chk.pair_consistency(witnesses, self.config.pair_min_explained_share)
         values = {
