@@ -16,17 +16,18 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from classifiers.ensemble import QualityModel
 from classifiers.features import FEATURE_SCHEMA, compute_features
-from classifiers.io import load_model, model_fingerprint
 from manifests.schemas.quality import QUALITY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
 from stages.registry import register
+
+if TYPE_CHECKING:  # XGBoost, CatBoost and skops take ~3.5 s to import: only a stage with a model needs them
+    from classifiers.ensemble import QualityModel
 
 log = logging.getLogger(__name__)
 
@@ -86,11 +87,17 @@ class QualityStage(Stage):
 
     def identity(self) -> Mapping[str, Any]:
         """The model's content hash: retraining into the same model_dir reruns the stage."""
-        return {"model": model_fingerprint(self.config.model_dir)} if self.config.model_dir is not None else {}
+        if self.config.model_dir is None:
+            return {}
+        from classifiers.io import model_fingerprint
+
+        return {"model": model_fingerprint(self.config.model_dir)}
 
     def setup(self) -> None:
         """Load the model once per worker (raises SchemaMismatchError / ModelFormatError)."""
         if self.config.model_dir is not None and self._model is None:
+            from classifiers.io import load_model, model_fingerprint
+
             root = Path(self.config.model_dir)
             self._model = load_model(root)
             self._model_id = model_fingerprint(root)
