@@ -92,6 +92,41 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
     assert (tmp_path / "colmap.log").stat().st_size > 0
 
 
+def test_own_two_view_geometries_keep_every_verified_match_and_label_planar_pairs():
+    """Our two-view geometries: all of a pair's verified matches and its stored F; a pair whose homography
+    explains most matches (h_ratio > 0.8) is PLANAR_OR_PANORAMIC with an H that maps its matches; pairs
+    under the inlier minimum are left out."""
+    from stages.sfm.database import own_two_view_geometries
+
+    _, _, data = _synthetic(noise_px=0.0)
+    planar = (0, 1)
+    rng = np.random.default_rng(3)
+    h_true = np.array([[1.02, 0.01, 5.0], [-0.01, 0.98, -3.0], [1e-5, 2e-5, 1.0]])
+    m = data.matches[planar]
+    p1 = rng.uniform([0, 0], [640, 480], size=(len(m), 2)).astype(np.float32)
+    q = np.c_[p1, np.ones(len(p1))] @ h_true.T
+    data.keypoints[0] = data.keypoints[0].copy()
+    data.keypoints[1] = data.keypoints[1].copy()
+    data.keypoints[0][m[:, 0]] = p1
+    data.keypoints[1][m[:, 1]] = (q[:, :2] / q[:, 2:]).astype(np.float32)
+    for t in data.two_view:
+        if (t["i"], t["j"]) == planar:
+            t["h_ratio"] = 0.97
+    small = (2, 3)
+    data.matches[small] = data.matches[small][:10]
+    geoms = own_two_view_geometries(data, min_inliers=15)
+    assert small not in geoms and len(geoms) == len(data.matches) - 1
+    cfg = pycolmap.TwoViewGeometryConfiguration
+    for pair, g in geoms.items():
+        np.testing.assert_array_equal(np.asarray(g.inlier_matches), data.matches[pair])
+        assert g.config == (cfg.PLANAR_OR_PANORAMIC if pair == planar else cfg.UNCALIBRATED)
+    h = np.asarray(geoms[planar].H)
+    h = h / h[2, 2]
+    mapped = np.c_[data.keypoints[0][m[:, 0]], np.ones(len(m))] @ h.T
+    err = np.linalg.norm(mapped[:, :2] / mapped[:, 2:] - data.keypoints[1][m[:, 1]], axis=1)
+    assert np.max(err) < 0.05
+
+
 def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path):
     """pycolmap's synthetic rig views its points from widely different directions: a 25 % wrong focal
     length must cost clearly more reprojection error than the estimate (>= 1.3x the median)."""
