@@ -22,21 +22,20 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
-import torch
 
 from manifests.schemas.mvs import MVS
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.layout import Scene, read_scene, write_scene
 from stages.mvs import views as vw
 from stages.mvs.colmap_backend import ColmapOptions, run_colmap
-from stages.mvs.cost import CostOptions
-from stages.mvs.patchmatch import PatchMatchOptions, pick_device, run_patchmatch
-from stages.mvs.propagation import PropagationOptions
 from stages.registry import register
+
+if TYPE_CHECKING:  # the PatchMatch modules import PyTorch (1.5 s): loaded when the stage first runs
+    from stages.mvs.patchmatch import PatchMatchOptions
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +85,10 @@ class Config(StageConfig):
 
     def patchmatch_options(self, device: str) -> PatchMatchOptions:
         """This config as solver options (the one place the mapping lives)."""
+        from stages.mvs.cost import CostOptions
+        from stages.mvs.patchmatch import PatchMatchOptions
+        from stages.mvs.propagation import PropagationOptions
+
         return PatchMatchOptions(
             cost=CostOptions(
                 window_radius=self.window_radius,
@@ -211,6 +214,10 @@ class MVSStage(Stage):
             normals = np.zeros((*depths.shape, 3), dtype=np.float32)
             columns["device"] = "cuda"
         else:
+            import torch
+
+            from stages.mvs.patchmatch import pick_device, run_patchmatch
+
             device = pick_device(cfg.device)
             if device == "cpu":
                 torch.set_num_threads(cfg.threads or max(1, int(self.resources.cpus)))
