@@ -23,8 +23,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +31,7 @@ import cv2
 import numpy as np
 
 from stages.common.exr import read_depth_exr, write_depth_exr
+from stages.common.threads import thread_map
 
 SEQUENCE_LIST_FILE = "sequence_list.txt"
 
@@ -93,29 +93,18 @@ def commit_dir(tmp: Path, target: Path) -> None:
         os.replace(tmp, target)
 
 
-def _each(fn: Callable[[int], None], n: int, threads: int) -> None:
-    """``fn(0) ... fn(n - 1)`` on ``threads`` threads (OpenCV's codecs release the GIL); raises the first error."""
-    if threads <= 1 or n <= 1:
-        for k in range(n):
-            fn(k)
-        return
-    with ThreadPoolExecutor(threads) as pool:
-        for _ in pool.map(fn, range(n)):
-            pass
-
-
 def _write_mask_dir(d: Path, names: Sequence[str], masks: np.ndarray, threads: int = 1) -> None:
     d.mkdir()
 
     def one(k: int) -> None:
         cv2.imwrite(str(d / (Path(names[k]).stem + ".png")), np.where(masks[k], 255, 0).astype(np.uint8))
 
-    _each(one, len(names), threads)
+    thread_map(one, range(len(names)), threads)
 
 
 def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
     """Write ``scene`` to ``target`` atomically (a temp dir renamed into place); per-frame files are encoded
-    on ``threads`` threads."""
+    on ``threads`` threads (OpenCV's codecs release the GIL)."""
     scene.validate()
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -131,7 +120,7 @@ def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
                 if not cv2.imwrite(str(tmp / "images" / names[k]), bgr):
                     raise LayoutError(f"could not write image {names[k]}")
 
-            _each(write_image, len(names), threads)
+            thread_map(write_image, range(len(names)), threads)
         if scene.depths is not None:
             (tmp / "depths").mkdir()
             depths = scene.depths
@@ -140,7 +129,7 @@ def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
                 d = np.where(np.isfinite(depths[k]) & (depths[k] > 0), depths[k], 0).astype(np.float32)
                 write_depth_exr(tmp / "depths" / (Path(names[k]).stem + ".exr"), d)
 
-            _each(write_depth, len(names), threads)
+            thread_map(write_depth, range(len(names)), threads)
         if scene.masks is not None:
             _write_mask_dir(tmp / "masks", names, scene.masks, threads)
         if scene.dynamic_masks is not None:

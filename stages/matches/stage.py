@@ -12,8 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Iterable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -24,6 +23,7 @@ import numpy as np
 from manifests.schemas.matches import MATCHES
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.cv_rng import seed_for_pair
+from stages.common.threads import thread_map
 from stages.matches import klt, sift
 from stages.matches.features import BackendOutput, merge_backends
 from stages.matches.io import write_matches
@@ -80,14 +80,6 @@ class Config(StageConfig):
             raise ConfigError("matches: window >= 1, max_keypoints >= 8 and 0 < sift_ratio <= 1 are required")
         if self.threads < 1:
             raise ConfigError("matches.threads must be >= 1")
-
-
-def _parallel_map(fn: Callable[[Any], Any], items: Iterable[Any], threads: int) -> list[Any]:
-    """``[fn(x) for x in items]`` on ``threads`` threads, in input order."""
-    if threads <= 1:
-        return [fn(x) for x in items]
-    with ThreadPoolExecutor(threads) as pool:
-        return list(pool.map(fn, items))
 
 
 def _read_frames(ingest_dir: Path) -> tuple[list[dict[str, Any]], list[np.ndarray]]:
@@ -198,7 +190,7 @@ class MatchesStage(Stage):
 
         outputs: list[BackendOutput] = []
         t0 = time.perf_counter()
-        feats = _parallel_map(
+        feats = thread_map(
             lambda gm: sift.detect(gm[0], cfg.max_keypoints, gm[1], cfg.sift_contrast, cfg.sift_upscale_below),
             list(zip(grays, frame_masks, strict=True)),
             cfg.threads,
@@ -253,7 +245,7 @@ class MatchesStage(Stage):
             return verify_merged(keypoints[i], keypoints[j], anchor.get(p), tracked.get(p), vp)
 
         order = sorted(putative)
-        for (i, j), (m, tv) in zip(order, _parallel_map(verify, order, cfg.threads), strict=True):
+        for (i, j), (m, tv) in zip(order, thread_map(verify, order, cfg.threads), strict=True):
             two_view.append(
                 {
                     "i": i,

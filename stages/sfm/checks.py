@@ -30,7 +30,6 @@ Definitions (all on the clip's shared camera, the largest model):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -39,6 +38,7 @@ import pycolmap
 
 from stages.common.cv_rng import seed_for_pair
 from stages.common.geometry import angle_between_deg, relative_pose, rotation_angle_deg
+from stages.common.threads import thread_map
 from stages.common.usac import find_essential
 from stages.sfm.refine import observation_residuals, spread_point_ids
 
@@ -173,8 +173,8 @@ def pair_witnesses(
         )
 
     pairs = [p for _, p in cand[:max_pairs]]
-    with ThreadPoolExecutor(max(1, threads)) as pool:  # OpenCV's estimators release the GIL
-        return [w for w in pool.map(witness, pairs) if w is not None]
+    # OpenCV's estimators release the GIL
+    return [w for w in thread_map(witness, pairs, threads) if w is not None]
 
 
 def pair_consistency(witnesses: Sequence[PairWitness], min_explained_share: float = 0.85) -> float:

@@ -86,15 +86,20 @@ def build_database(
                 db.write_two_view_geometry(ids[i], ids[j], g)
     finally:
         db.close()
-    if two_view == "matches":
-        return ids
+    if two_view == "colmap":
+        colmap_verification(path, min_inliers, log_path or path.with_suffix(".log"))
+    return ids
+
+
+def colmap_verification(path: Path, min_inliers: int, log_path: Path) -> None:
+    """Fill the database's two-view geometries with COLMAP's geometric verification of its matches (with
+    relative poses), seeded so that the same matches give the same geometries."""
     tvg = pycolmap.TwoViewGeometryOptions()
     tvg.compute_relative_pose = True
     tvg.min_num_inliers = min_inliers
     tvg.ransac.random_seed = 0  # COLMAP's default (-1) seeds from the clock: runs would differ
-    with colmap_log(log_path or path.with_suffix(".log")):
+    with colmap_log(log_path):
         pycolmap.geometric_verification(str(path), two_view_geometry_options=tvg)
-    return ids
 
 
 def own_two_view_geometries(

@@ -5,7 +5,6 @@ in OUR convention (pixel centres at integers: K_ours = K_colmap with cx, cy minu
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -14,6 +13,7 @@ import pycolmap
 
 from stages.base import StageError
 from stages.common.layout import Scene, write_scene
+from stages.common.threads import thread_map
 from stages.sfm.checks import cam_from_world
 
 
@@ -77,8 +77,7 @@ def export_scene(
         m = maps[rec.images[image_ids[q]].camera_id]
         return rgb if m is None else cv2.remap(rgb, m[0], m[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        images = list(pool.map(load, keep))
+    images = thread_map(load, keep, threads)
     poses = [cam_from_world(rec.images[image_ids[q]]) for q in keep]
     ks = [pinhole_ours(rec.cameras[rec.images[image_ids[q]].camera_id]) for q in keep]
     scene = Scene(
