@@ -15,7 +15,11 @@ from annotate.pipeline import RunConfig, configured_pipeline, make_executor, sel
 from annotate.runner.driver import Driver
 from annotate.synth.writer import synth_clip
 from manifests.parquet_io import read_latest
-from stages.prefilter.heuristic.parallax import cell_balanced_median
+from stages.prefilter.heuristic.parallax import (
+    cell_balanced_median,
+    matched_parallax_scores,
+    parallax_scores,
+)
 from stages.prefilter.prompt import PROMPT, InvalidAnswer, parse_answer
 from stages.prefilter.stage import Config
 
@@ -76,6 +80,25 @@ def test_camera_motion_counts_each_image_cell_once():
     assert float(np.median(moves)) == 0.0
     assert cell_balanced_median(points, moves, (320, 240)) == pytest.approx(5.0)
     assert cell_balanced_median(logo, np.zeros(len(logo)), (320, 240)) == 0.0
+
+
+def test_photos_klt_cannot_follow_are_matched_not_read_as_a_still_camera(shared_data):
+    """Two tourist photos of one landmark, of different sizes: KLT follows nothing from one to the other.
+    That must not count as a zero-motion pair (it read as "stationary camera, motion 0.0000" before); SIFT
+    matches between the photos, each at its own size, measure the motion instead."""
+    import cv2
+
+    from stages.prefilter.frames import to_gray
+
+    folder = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
+    a, b = (to_gray(cv2.cvtColor(cv2.imread(str(folder / n)), cv2.COLOR_BGR2RGB), 320)
+            for n in ("60584745_2207571072.jpg", "51091044_3486849416.jpg"))  # fmt: skip
+    assert a.shape != b.shape
+    same = [a, cv2.resize(b, (a.shape[1], a.shape[0]))]  # what the tracker sees: one size
+    assert parallax_scores(same, span=8, anchors=6).n_pairs == 0
+    m = matched_parallax_scores([a, b], anchors=6)
+    assert m.n_pairs == 1
+    assert m.motion > 5 * Config().stationary_max_motion
 
 
 @pytest.mark.slow

@@ -92,6 +92,43 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
     assert (tmp_path / "colmap.log").stat().st_size > 0
 
 
+def test_one_camera_per_frame_is_written_and_each_is_estimated(tmp_path):
+    """A photo collection's database: one camera (and rig) per frame, in frame order; the mapper estimates
+    each frame's focal length on its own (here all are 500 px, 0.5 px noise)."""
+    gt, gt_ids, data = _synthetic(noise_px=0.5)
+    cams = [make_camera(640, 480) for _ in data.frames]
+    ids = build_database(tmp_path / "db.db", data, cams)
+    db = pycolmap.Database.open(str(tmp_path / "db.db"))
+    try:
+        assert sorted(c.camera_id for c in db.read_all_cameras()) == list(range(1, len(cams) + 1))
+        assert [db.read_image(i).camera_id for i in ids] == list(range(1, len(cams) + 1))
+        assert len(db.read_all_rigs()) == len(cams)
+    finally:
+        db.close()
+    with pytest.raises(ValueError, match="cameras for"):
+        build_database(tmp_path / "db2.db", data, cams[:-1])
+    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log")[0]
+    assert rec.num_reg_images() == len(gt_ids) and rec.num_cameras() == len(cams)
+    assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < 0.3
+    for cam in checks.registered_cameras(rec):
+        assert cam.focal_length == pytest.approx(500.0, rel=0.03)
+    assert checks.clip_fov_deg(checks.registered_cameras(rec), 30.0, 120.0) == pytest.approx(
+        float(np.median([checks.fov_deg(c) for c in rec.cameras.values()]))
+    )
+
+
+def test_clip_fov_is_that_of_the_camera_farthest_out_of_range():
+    wide = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[100.0, 320, 240])  # 145 deg
+    tele = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[2000.0, 320, 240])  # 18 deg
+    normal = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[500.0, 320, 240])  # 65 deg
+    assert checks.clip_fov_deg([normal, tele], 30.0, 120.0) == pytest.approx(checks.fov_deg(tele))
+    assert checks.clip_fov_deg([wide, normal, tele], 30.0, 120.0) == pytest.approx(checks.fov_deg(wide))
+    assert checks.clip_fov_deg([normal], 30.0, 120.0) == pytest.approx(checks.fov_deg(normal))
+    assert checks.clip_fov_deg([wide, tele], None, None) == pytest.approx(
+        np.median([checks.fov_deg(wide), checks.fov_deg(tele)])
+    )
+
+
 def test_own_two_view_geometries_keep_every_verified_match_and_label_planar_pairs():
     """Our two-view geometries: all of a pair's verified matches and its stored F; a pair whose homography
     explains most matches (h_ratio > 0.8) is PLANAR_OR_PANORAMIC with an H that maps its matches; pairs

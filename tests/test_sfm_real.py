@@ -125,14 +125,97 @@ def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(sh
     assert row["focal_sensitivity"] < 1.05
 
 
+def _pycolmap_collection(images: Path, tmp: Path):
+    """pycolmap's own pipeline on a photo collection at full resolution: SIFT with one camera per image,
+    exhaustive matching, incremental mapping; the largest model."""
+    import pycolmap
+
+    tmp.mkdir()
+    pycolmap.set_random_seed(0)
+    pycolmap.extract_features(tmp / "db.db", images, camera_mode=pycolmap.CameraMode.PER_IMAGE)
+    pycolmap.match_exhaustive(tmp / "db.db")
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.random_seed, opts.num_threads = 0, 1
+    models = pycolmap.incremental_mapping(tmp / "db.db", images, tmp, opts)
+    return max(models.values(), key=lambda r: r.num_reg_images())
+
+
 @pytest.mark.slow
-def test_photos_of_different_sizes_are_rejected_with_the_reason(shared_data, tmp_path):
-    """sfm models one shared camera per clip: a collection of differently sized photos is rejected by a
-    named check, not reconstructed with a camera that fits none of them."""
-    rows = run_case(tmp_path / "w", shared_data / "multiview_sacre_coeur_hloc" / "mapping", {})
+def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(shared_data, tmp_path):
+    """Ten tourist photos of one landmark, of eight sizes, from different cameras (no ground truth). With one
+    camera per photo every one registers at 640 px, and the model agrees with pycolmap's own full-resolution
+    reconstruction (measured over eight pycolmap runs: relative rotations within 0.26-0.39 deg, focal lengths
+    within 1.1 % at the median and 3.9 % at worst).
+
+    Two of the photos are telephoto shots (a 20 deg field of view): the paper's [30, 120] deg check rejects the
+    collection by default, so this run allows 15 deg; the default run must name that check. One shared camera
+    (``sfm.cameras = "shared"``) cannot fit photos of several sizes and is rejected by ``uniform_size``."""
+    import pycolmap
+
+    images = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
+    rows = run_case(tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0}}, "ingest,prefilter,matches,sfm")
+    assert rows["prefilter"][0]["status"] == "ok", rows["prefilter"][0]["reason"]
     (row,) = rows["sfm"]
-    assert row["status"] == "rejected" and row["failed_check"] == "uniform_size", row["reason"]
-    assert row["failed_value"] >= 2
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["n_cameras"] == row["n_frames"] == row["n_registered"] == 10
+    assert 30.0 <= row["fov_deg"] <= 120.0  # every camera passes: the median of the ten
+
+    w = tmp_path / "w"
+    frames = {f["name"]: f for f in json.loads(next((w / "clips").glob("*/ingest-*/frames.json")).read_text())}
+    ours = pycolmap.Reconstruction(str(w / row["artifact_dir"] / "sparse"))
+    ref = _pycolmap_collection(images, tmp_path / "pycolmap")
+    assert ref.num_reg_images() == 10
+    rot, focal = {}, {}
+    for im in ours.images.values():
+        src = frames[im.name]["source"]
+        rot[src] = im.cam_from_world().rotation.matrix()
+        focal[src] = ours.cameras[im.camera_id].params[0] / frames[im.name]["scale"]  # at the source size
+    ref_rot = {im.name: im.cam_from_world().rotation.matrix() for im in ref.images.values() if im.has_pose}
+    ref_focal = {im.name: ref.cameras[im.camera_id].params[0] for im in ref.images.values()}
+    names = sorted(rot)
+    errs = [
+        np.degrees(np.arccos(np.clip((np.trace(rot[b] @ rot[a].T @ (ref_rot[b] @ ref_rot[a].T).T) - 1) / 2, -1, 1)))
+        for k, a in enumerate(names)
+        for b in names[k + 1 :]
+    ]
+    assert max(errs) < 1.0
+    # the telephoto photos' focal lengths are weakly held: pycolmap's own unseeded runs differ by up to 5 %
+    ratios = np.array([focal[n] / ref_focal[n] for n in names])
+    assert abs(np.median(ratios) - 1) < 0.02 and np.max(np.abs(ratios - 1)) < 0.08
+
+    default = run_case(tmp_path / "d", images, {})["sfm"][0]
+    assert default["status"] == "rejected" and default["failed_check"] == "fov_deg", default["reason"]
+    assert 15.0 <= default["failed_value"] < 30.0  # the telephoto photo, the one farthest out of range
+    shared = run_case(tmp_path / "s", images, {"sfm": {"cameras": "shared"}})["sfm"][0]
+    assert shared["status"] == "rejected" and shared["failed_check"] == "uniform_size", shared["reason"]
+    assert shared["failed_value"] >= 2
+
+
+def _photo_collection(clip, out: Path):
+    """Every third frame of a rendered clip as a photo collection of three sizes: as rendered (320 x 240),
+    resized by 0.75, and centre-cropped to 200 x 240; and its GT scene (sources = photo file names)."""
+    from stages.common.geometry import scale_intrinsics
+    from stages.common.layout import Scene, read_scene, write_scene
+
+    gt = read_scene(clip.gt, load_depths=False)
+    (out / "photos").mkdir(parents=True)
+    names, poses, ks = [], [], []
+    for q in range(0, len(gt), 3):
+        img, k = gt.images[q], gt.intrinsics[q].copy()
+        h, w = img.shape[:2]
+        if (q // 3) % 3 == 1:
+            img = cv2.resize(img, (round(0.75 * w), round(0.75 * h)), interpolation=cv2.INTER_AREA)
+            k = scale_intrinsics(k, img.shape[1] / w, img.shape[0] / h)
+        elif (q // 3) % 3 == 2:
+            x0 = (w - 200) // 2
+            img = img[:, x0 : x0 + 200]
+            k[0, 2] -= x0
+        names.append(f"photo_{q:03d}.png")
+        cv2.imwrite(str(out / "photos" / names[-1]), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        poses.append(gt.cam_from_worlds[q])
+        ks.append(k)
+    write_scene(out / "gt", Scene(names, np.array(poses), np.array(ks), sources=names))
+    return out / "photos", read_scene(out / "gt", load_images=False, load_depths=False)
 
 
 @pytest.fixture(scope="module")
@@ -140,9 +223,31 @@ def synth(tmp_path_factory):
     from annotate.synth.writer import synth_clip
 
     root = tmp_path_factory.mktemp("synth")
-    for name in ("static-forward", "dynamic-people", "repetitive"):
+    for name in ("static-orbit", "static-forward", "dynamic-people", "repetitive"):
         synth_clip(root, name, seed=0)
     return root
+
+
+@pytest.mark.slow
+def test_synthetic_photo_collection_of_three_sizes_is_accurate(synth, tmp_path):
+    """12 rendered views of the static-orbit room as an unordered folder of photos of three sizes (two image
+    sizes and a crop): one camera per photo, every one registered, poses and per-photo focal lengths right
+    (measured: AUC@3 98.5, 12 of 12 registered)."""
+    from annotate.evaluation import evaluate_scene
+    from annotate.synth.writer import synth_clip
+    from stages.common.layout import read_scene
+
+    photos, gt = _photo_collection(synth_clip(synth, "static-orbit", seed=0), tmp_path / "c")
+    rows = run_case(tmp_path / "w", photos, {})
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["n_cameras"] == row["n_registered"] == 12
+    pred = read_scene(tmp_path / "w" / row["artifact_dir"] / "scene", load_images=False)
+    m = evaluate_scene(pred, gt, universe=list(gt.sources))
+    assert m.auc3 >= 90.0 and m.auc30 >= 98.0
+    k_gt = {s: k for s, k in zip(gt.sources, gt.intrinsics, strict=True)}
+    rel = [abs(k[0, 0] / k_gt[s][0, 0] - 1) for s, k in zip(pred.sources, pred.intrinsics, strict=True)]
+    assert max(rel) < 0.03
 
 
 @pytest.mark.slow

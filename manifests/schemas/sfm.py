@@ -12,12 +12,13 @@ SFM = register_schema(
         pa.field("mapper", pa.string()),  # "incremental" | "global" | "reference" (poses given)
         pa.field("init", pa.string()),  # "essential" | "feed-forward:<backend>"
         pa.field("intrinsics_source", pa.string()),  # "estimated" | "reference"
+        pa.field("n_cameras", pa.int64()),  # 1: one shared camera; n_frames: one per frame (a photo collection)
         pa.field("n_frames", pa.int64()),
         pa.field("n_registered", pa.int64()),
         pa.field("registered_ratio", pa.float64()),
         pa.field("n_models", pa.int64()),  # models the mapper produced (the largest is kept)
         pa.field("fov_deg", pa.float64()),  # field of view along the longer image side
-        pa.field("focal_px", pa.float64()),
+        pa.field("focal_px", pa.float64()),  # mean of fx, fy (median over the cameras when one per frame)
         pa.field("distortion_ratio", pa.float64()),  # |r_distorted - r_undistorted| / r at the image corner
         pa.field("mean_reprojection_error", pa.float64()),  # pixels
         pa.field("median_parallax_deg", pa.float64()),  # median over points of the widest triangulation angle

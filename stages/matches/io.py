@@ -3,8 +3,10 @@
 ``keypoints.npz``  one (K, 2) float32 array per frame, keyed by the frame stem ("00000"), COLMAP pixel
                    convention (top-left pixel centre at (0.5, 0.5)).
 ``matches.npz``    one (M, 2) uint32 array of verified matches per pair, keyed "i_j" (frame indices, i < j).
-``two_view.json``  {"frames": [names], "sources": [...], "ordered": bool, "pairs": [{"i", "j", "putative",
-                   "inliers", "h_ratio", "F"}]} for every matched pair, verified or not.
+``two_view.json``  {"frames": [names], "sources": [...], "width", "height" (the first frame's size; a photo
+                   collection's frames may differ, see ingest's frames.json), "ordered": bool,
+                   "pairs": [{"i", "j", "putative", "inliers", "h_ratio", "F"}]} for every matched pair,
+                   verified or not.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ class MatchesArtifactError(StageError):
 
 @dataclass
 class MatchesData:
-    """A clip's correspondences as the sfm stage reads them."""
+    """A clip's correspondences as the sfm stage reads them (``width``, ``height``: the first frame's)."""
 
     frames: list[str]
     sources: list[str | int]

@@ -97,14 +97,15 @@ def _read_frames(ingest_dir: Path) -> tuple[list[dict[str, Any]], list[np.ndarra
 
 
 def read_masks(
-    masks_dir: Path | None, names: list[str], shape: tuple[int, int], dilate: int
+    masks_dir: Path | None, names: list[str], shapes: list[tuple[int, int]], dilate: int
 ) -> list[np.ndarray] | None:
-    """(H, W) bool movable-object masks (True = drop) per frame, or None when there is no masks artifact."""
+    """(H, W) bool movable-object masks (True = drop) per frame, resized to that frame's ``shapes[k]`` = (H, W),
+    or None when there is no masks artifact."""
     if masks_dir is None:
         return None
     kernel = np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8) if dilate > 0 else None
     out = []
-    for n in names:
+    for n, shape in zip(names, shapes, strict=True):
         m = cv2.imread(str(masks_dir / "masks" / (Path(n).stem + ".png")), cv2.IMREAD_GRAYSCALE)
         if m is None:
             raise MatchesInputError(f"masks artifact lacks {n}")
@@ -184,7 +185,7 @@ class MatchesStage(Stage):
             cfg.order == "auto" and (ingest_row.get("source_kind") == "video" or n > cfg.exhaustive_max)
         )
         masks_dir = ctx.upstream_dirs.get("masks") if cfg.use_masks else None
-        masks = read_masks(masks_dir, names, rgbs[0].shape[:2], cfg.mask_dilate) if masks_dir else None
+        masks = read_masks(masks_dir, names, [im.shape[:2] for im in rgbs], cfg.mask_dilate) if masks_dir else None
         grays = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgbs]
         frame_masks = masks if masks is not None else [None] * n
 
@@ -211,7 +212,10 @@ class MatchesStage(Stage):
             out = BackendOutput("sift", [f.keypoints for f in feats], sift.match_pairs(feats, pairs, cfg.sift_ratio))
             out.seconds = time.perf_counter() - t + t_feat
             outputs.append(out)
-        if "klt" in cfg.backends and ordered:
+        one_size = len({im.shape for im in rgbs}) == 1  # KLT follows points from frame to frame of one size
+        if "klt" in cfg.backends and ordered and not one_size:
+            log.info("%s: frames differ in size; no KLT tracks", clip.clip_id)
+        if "klt" in cfg.backends and ordered and one_size:
             t = time.perf_counter()
             params = klt.KltParams(
                 cfg.klt_max_corners,

@@ -183,7 +183,12 @@ class MVSStage(Stage):
         if not scene.images:
             raise MVSInputError(f"{sfm_dir / 'scene'} has no images")
         if len({im.shape for im in scene.images}) != 1:
-            raise MVSInputError("frames of the sfm scene differ in size")
+            # a photo collection with one camera per frame: the PatchMatch sweeps stack source views of one size
+            return StageResult.rejected(
+                f"frames differ in size ({len({im.shape for im in scene.images})} sizes); "
+                "dense stereo here needs frames of one size",
+                n_frames=len(scene),
+            )
         h, w = scene.images[0].shape[:2]
         masks = load_masks(ctx.upstream_dirs["masks"] / "masks" if "masks" in ctx.upstream_dirs else None, scene)
         columns: dict[str, Any] = {"backend": cfg.backend, "n_frames": len(scene), "width": w, "height": h}

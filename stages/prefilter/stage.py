@@ -100,7 +100,7 @@ class Config(StageConfig):
 @register
 class PrefilterStage(Stage):
     name = "prefilter"
-    version = 1
+    version = 2
     requires = ("ingest",)
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)

@@ -1,11 +1,14 @@
 """Heuristic checks of a reconstruction (the paper's filters plus guards against wrong-but-registered models).
 
-Definitions (all on the clip's shared camera, the largest model):
+Definitions (on the largest model; a clip has one shared camera, or one per frame for a photo collection):
 
 - ``registered_ratio``: registered frames / frames.
-- ``fov_deg``: field of view along the longer image side, 2 atan(L / 2f).
+- ``fov_deg``: field of view along the longer image side, 2 atan(L / 2f). With one camera per frame, that of
+  the registered frame farthest outside the allowed range (the median when all are inside): every frame's
+  camera must pass.
 - ``distortion_ratio``: at the image corner (0, 0), |r_d - r_u| / r_d, where r_d is the corner's distance to the
-  principal point and r_u the distance at which the corner's undistorted ray lands in the pinhole image.
+  principal point and r_u the distance at which the corner's undistorted ray lands in the pinhole image
+  (the largest over the registered frames' cameras).
 - ``homography_ratio``: median over verified pairs of (homography inliers / fundamental inliers), from the
   matches stage; near 1 when every pair is explained by a homography: pure rotation (or a planar scene), where
   depth is unobservable. Checked before mapping.
@@ -78,6 +81,26 @@ def distortion_ratio(camera: pycolmap.Camera) -> float:
     return abs(r_d - r_u) / max(r_d, 1e-9)
 
 
+def registered_cameras(rec: pycolmap.Reconstruction) -> list[pycolmap.Camera]:
+    """The cameras of the registered frames, each once, by camera id."""
+    return [rec.cameras[c] for c in sorted({rec.images[i].camera_id for i in rec.reg_image_ids()})]
+
+
+def mean_focal(camera: pycolmap.Camera) -> float:
+    return float(np.mean([camera.focal_length_x, camera.focal_length_y]))
+
+
+def clip_fov_deg(cameras: Sequence[pycolmap.Camera], lo: float | None, hi: float | None) -> float:
+    """:func:`fov_deg` of the one camera; of several, the one farthest outside [``lo``, ``hi``] (None = open
+    end), or the median when all are inside."""
+    fovs = np.array([fov_deg(c) for c in cameras])
+    below = lo - fovs if lo is not None else np.zeros_like(fovs)
+    above = fovs - hi if hi is not None else np.zeros_like(fovs)
+    worst = np.maximum(below, above)
+    k = int(np.argmax(worst))
+    return float(fovs[k]) if worst[k] > 0 else float(np.median(fovs))
+
+
 def median_parallax_deg(rec: pycolmap.Reconstruction, max_points: int = 2000) -> float:
     """Median over at most ``max_points`` 3D points (:func:`spread_point_ids`) of the widest angle, degrees,
     between the rays of a point's observations (registered frames only)."""
@@ -130,15 +153,13 @@ def pair_witnesses(
     threads: int = 2,
 ) -> list[PairWitness]:
     """Verified pairs (most matches first, up to ``max_pairs``, both frames registered) with their own
-    relative pose (USAC essential matrix on the model's refined camera) set beside the model's.
+    relative pose (USAC essential matrix on the model's refined cameras) set beside the model's.
 
     Not witnesses: a pair with fewer than ``min_matches``, one whose two-view estimate explains less than
     ``min_inlier_share`` of its matches, and one whose matches a homography explains almost as well as the
     fundamental matrix (``h_ratios[pair] >= max_h_ratio``: a near-planar view or little parallax, where many
     essential matrices fit)."""
     reg = set(rec.reg_image_ids())
-    cam = next(iter(rec.cameras.values()))
-    thr = threshold_px / float(np.mean([cam.focal_length_x, cam.focal_length_y]))
     cand = [
         (len(m), p)
         for p, m in matches.items()
@@ -152,8 +173,11 @@ def pair_witnesses(
     def witness(pair: tuple[int, int]) -> PairWitness | None:
         i, j = pair
         m = matches[(i, j)]
-        x1 = np.asarray(cam.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
-        x2 = np.asarray(cam.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
+        ci = rec.cameras[rec.images[image_ids[i]].camera_id]
+        cj = rec.cameras[rec.images[image_ids[j]].camera_id]
+        thr = threshold_px / float(np.sqrt(mean_focal(ci) * mean_focal(cj)))  # pixels -> normalised units
+        x1 = np.asarray(ci.cam_from_img(keypoints[i][m[:, 0]].astype(np.float64))).reshape(-1, 2)
+        x2 = np.asarray(cj.cam_from_img(keypoints[j][m[:, 1]].astype(np.float64))).reshape(-1, 2)
         seed_for_pair(i, j)  # same pair, same USAC estimate, whichever thread runs it
         e, mask = find_essential(x1, x2, np.eye(3), thr)
         if e is None or e.shape != (3, 3):

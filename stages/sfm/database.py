@@ -1,5 +1,5 @@
-"""Import a clip's keypoints and verified matches into a COLMAP database (one shared camera, one rig, one frame
-per image, as COLMAP >= 3.12 requires), with two-view geometries written from the matches stage's own
+"""Import a clip's keypoints and verified matches into a COLMAP database (one shared camera, or one camera per
+frame for a photo collection; a rig per camera and one frame per image, as COLMAP >= 3.12 requires), with two-view geometries written from the matches stage's own
 verification (default) or computed by COLMAP's geometric verification.
 
 Our own geometries: every verified pair keeps all its matches (the matches stage's USAC fundamental-matrix
@@ -13,6 +13,7 @@ planar pair keeps only the homography's inliers: it cost 0.66 s of static-orbit'
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -52,25 +53,34 @@ def make_camera(
 def build_database(
     path: Path,
     data: MatchesData,
-    camera: pycolmap.Camera,
+    cameras: pycolmap.Camera | Sequence[pycolmap.Camera],
     min_inliers: int = 15,
     log_path: Path | None = None,
     two_view: Literal["matches", "colmap"] = "matches",
     max_h_ratio: float = 0.8,
 ) -> list[int]:
-    """Write cameras, rig, frames, images, keypoints and matches, then the two-view geometries: ``two_view =
+    """Write cameras, rigs, frames, images, keypoints and matches, then the two-view geometries: ``two_view =
     "matches"`` from the matches stage's verification (module doc; pairs under ``min_inliers`` left out),
     ``"colmap"`` by COLMAP's geometric verification (calibrated / uncalibrated / planar configurations and
-    relative poses). Returns the image id of every frame, in frame order."""
+    relative poses). ``cameras``: the clip's one shared camera (camera id 1), or one per frame in frame
+    order (camera ids 1..N, each the reference sensor of its own rig, as COLMAP models a photo collection).
+    Returns the image id of every frame, in frame order."""
+    per_frame = not isinstance(cameras, pycolmap.Camera)
+    cams = list(cameras) if per_frame else [cameras]  # type: ignore[arg-type]
+    if per_frame and len(cams) != len(data.frames):
+        raise ValueError(f"{len(cams)} cameras for {len(data.frames)} frames")
     db = pycolmap.Database.open(str(path))
     try:
-        cam_id = db.write_camera(camera)
-        sensor = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam_id)
-        rig = pycolmap.Rig()
-        rig.add_ref_sensor(sensor)
-        rig_id = db.write_rig(rig)
+        sensors = []
+        for cam in cams:
+            cam_id = db.write_camera(cam)
+            sensor = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam_id)
+            rig = pycolmap.Rig()
+            rig.add_ref_sensor(sensor)
+            sensors.append((cam_id, sensor, db.write_rig(rig)))
         ids = []
-        for name, kp in zip(data.frames, data.keypoints, strict=True):
+        for q, (name, kp) in enumerate(zip(data.frames, data.keypoints, strict=True)):
+            cam_id, sensor, rig_id = sensors[q if per_frame else 0]
             image_id = db.write_image(pycolmap.Image(name=name, camera_id=cam_id))
             frame = pycolmap.Frame()
             frame.rig_id = rig_id

@@ -16,7 +16,7 @@ from stages.sfm.mapper import MapperError, MapperParams, colmap_log, incremental
 
 def reconstruct_from_poses(
     init: Initialisation,
-    camera: pycolmap.Camera,
+    cameras: Sequence[pycolmap.Camera],
     names: Sequence[str],
     image_ids: Sequence[int],
     db: Path,
@@ -25,25 +25,28 @@ def reconstruct_from_poses(
     refine: bool,
     log_path: Path,
 ) -> pycolmap.Reconstruction:
-    """Frames the initialiser knows, with its camera-from-world poses (OpenCV axes) and the clip's ``camera``
-    (database camera id 1); triangulated, then bundle-adjusted when ``refine`` (intrinsics too when
+    """Frames the initialiser knows, with its camera-from-world poses (OpenCV axes) and the clip's ``cameras``
+    as in the database (one shared camera, id 1, or one per frame, ids 1..N in frame order, each with its
+    own rig); triangulated, then bundle-adjusted when ``refine`` (intrinsics too when
     ``params.refine_intrinsics``)."""
     rec = pycolmap.Reconstruction()
-    cam = pycolmap.Camera(
-        model=camera.model, width=camera.width, height=camera.height, params=np.asarray(camera.params), camera_id=1
-    )
-    rec.add_camera(cam)
-    rig = pycolmap.Rig(rig_id=1)
-    rig.add_ref_sensor(cam.sensor_id)
-    rec.add_rig(rig)
+    for k, camera in enumerate(cameras, start=1):
+        cam = pycolmap.Camera(
+            model=camera.model, width=camera.width, height=camera.height, params=np.asarray(camera.params), camera_id=k
+        )
+        rec.add_camera(cam)
+        rig = pycolmap.Rig(rig_id=k)
+        rig.add_ref_sensor(cam.sensor_id)
+        rec.add_rig(rig)
     for q in np.nonzero(init.known)[0]:
         iid = int(image_ids[q])
+        cam_id = q + 1 if len(cameras) > 1 else 1
         pose = init.cam_from_worlds[q]
-        frame = pycolmap.Frame(frame_id=iid, rig_id=1)
-        frame.add_data_id(pycolmap.data_t(cam.sensor_id, iid))
+        frame = pycolmap.Frame(frame_id=iid, rig_id=cam_id)
+        frame.add_data_id(pycolmap.data_t(rec.cameras[cam_id].sensor_id, iid))
         frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(pose[:, :3]), pose[:, 3])
         rec.add_frame(frame)
-        rec.add_image(pycolmap.Image(name=names[q], camera_id=1, image_id=iid, frame_id=iid))
+        rec.add_image(pycolmap.Image(name=names[q], camera_id=cam_id, image_id=iid, frame_id=iid))
     opts = incremental_options(params)
     with tempfile.TemporaryDirectory(prefix="sfm-posed-") as tmp, colmap_log(log_path):
         try:

@@ -1,5 +1,6 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
-global mapper with one shared camera per clip, optional initialisation from an initialiser (reference scene;
+global mapper with one shared camera per clip (one per frame for a photo collection whose frames differ in
+size), optional initialisation from an initialiser (reference scene;
 a feed-forward network later), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
 checks, and the registered frames exported as a unified-layout scene.
 
@@ -29,7 +30,7 @@ from stages.registry import register
 from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
-from stages.sfm.init import Initialisation, make_initialiser
+from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
 from stages.sfm.mapper import MapperParams, colmap_log, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
@@ -47,6 +48,9 @@ class Config(StageConfig):
         "SIMPLE_RADIAL"  #: estimated camera
     )
     focal_prior_factor: float = 1.2  #: initial focal length = factor * longer image side (no prior)
+    cameras: Literal["auto", "shared", "per-frame"] = (
+        "auto"  #: auto: one shared camera when all frames have one size (a video), else one per frame
+    )
     refine_principal_point: bool = False  #: principal point stays at the image centre unless true
     init: Literal["auto", "essential", "feed-forward"] = (
         "auto"  #: auto: initialiser when essential RANSAC or the mapper fails
@@ -117,6 +121,25 @@ MAPPER_CHECKS = (
 )
 
 
+def clip_cameras(
+    sizes: list[tuple[int, int]], per_frame: bool, known: Initialisation | None, cfg: Config
+) -> list[pycolmap.Camera]:
+    """The clip's cameras: one shared (a list of one, at the first frame's (width, height)) or one per frame
+    at its own size. ``known``: an initialisation whose intrinsics are used as given (PINHOLE); the shared
+    camera takes those of the first frame it knows, and with one camera per frame every frame must be known."""
+    if known is not None and per_frame and not known.known.all():
+        raise InitialiserError(
+            f"sfm.intrinsics = 'reference' with one camera per frame: {int((~known.known).sum())} of "
+            f"{len(known.known)} frames have no reference intrinsics"
+        )
+    k_of = (lambda q: None) if known is None else (lambda q: known.intrinsics[q])
+    if not per_frame:
+        q = 0 if known is None else int(np.argmax(known.known))
+        w, h = sizes[0]
+        return [make_camera(w, h, k_of(q), cfg.camera_model, cfg.focal_prior_factor)]
+    return [make_camera(w, h, k_of(q), cfg.camera_model, cfg.focal_prior_factor) for q, (w, h) in enumerate(sizes)]
+
+
 @dataclass
 class _Attempt:
     """One mapping attempt: the largest model (None = nothing usable), its check values and first failure."""
@@ -148,7 +171,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 9
+    version = 10
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -163,11 +186,14 @@ class SfmStage(Stage):
         ingest_dir = ctx.upstream_dir("ingest")
         frames = json.loads((ingest_dir / "frames.json").read_text())
         n = len(data.frames)
-        sizes = sorted({(f.get("width"), f.get("height")) for f in frames})
-        if len(sizes) > 1:  # e.g. an unordered photo collection; the clip's one shared camera cannot fit it
+        size_of = {f["name"]: (f.get("width"), f.get("height")) for f in frames}
+        frame_sizes = [size_of.get(name, (data.width, data.height)) for name in data.frames]
+        sizes = sorted(set(frame_sizes))
+        per_frame = cfg.cameras == "per-frame" or (cfg.cameras == "auto" and len(sizes) > 1)
+        if len(sizes) > 1 and not per_frame:  # sfm.cameras = "shared": one camera cannot fit frames of two sizes
             return StageResult.rejected(
                 f"check uniform_size failed: the frames have {len(sizes)} sizes ({sizes[:3]}...); "
-                "sfm models one shared camera per clip",
+                "sfm.cameras = 'shared' models one camera per clip",
                 n_frames=n,
                 n_registered=0,
                 registered_ratio=0.0,
@@ -193,17 +219,17 @@ class SfmStage(Stage):
         init: Initialisation | None = None
         if initialiser is not None and (cfg.intrinsics == "reference" or cfg.init == "feed-forward"):
             init = initialiser.initialise(clip.source, frames)
-        k_known = (
-            init.intrinsics[int(np.argmax(init.known))] if init is not None and cfg.intrinsics == "reference" else None
-        )
-        camera = make_camera(data.width, data.height, k_known, cfg.camera_model, cfg.focal_prior_factor)
+        focal_estimated = cfg.intrinsics != "reference"
+        cameras = clip_cameras(frame_sizes, per_frame, None if focal_estimated else init, cfg)
         db = out / "database.db"
         log_path = out / "colmap.log"
-        image_ids = build_database(db, data, camera, cfg.min_pair_inliers, log_path, cfg.two_view)
+        image_ids = build_database(
+            db, data, cameras if per_frame else cameras[0], cfg.min_pair_inliers, log_path, cfg.two_view
+        )
         best_inliers = max_pair_inliers(db)
         params = MapperParams(
             cfg.mapper,
-            k_known is None,
+            focal_estimated,
             cfg.refine_principal_point,
             cfg.num_threads,
             cfg.seed,
@@ -223,7 +249,7 @@ class SfmStage(Stage):
         movers = has_movers(upstream, cfg.movers_min_masked)
 
         def attempt(mapper: str, models: list[pycolmap.Reconstruction], init: str = "essential") -> _Attempt:
-            return self._attempt(mapper, models, n, image_ids, data, k_known is None, log_path, init)
+            return self._attempt(mapper, models, n, image_ids, data, focal_estimated, log_path, init)
 
         best: _Attempt | None = None
         if not use_ff:
@@ -263,7 +289,7 @@ class SfmStage(Stage):
             assert initialiser is not None
             init = init or initialiser.initialise(clip.source, frames)
             rec = reconstruct_from_poses(
-                init, camera, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
+                init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
             best = attempt("reference-poses", [rec], f"feed-forward:{init.backend}")
         assert best is not None
@@ -273,7 +299,8 @@ class SfmStage(Stage):
             "init": best.init,
             "n_frames": n,
             "n_models": best.n_models,
-            "intrinsics_source": "reference" if k_known is not None else "estimated",
+            "intrinsics_source": "estimated" if focal_estimated else "reference",
+            "n_cameras": len(cameras),
             "movers": movers,
             "mapper_seconds": time.perf_counter() - t,
         }
@@ -347,7 +374,8 @@ class SfmStage(Stage):
         data: Any,
         focal_estimated: bool,
     ) -> dict[str, float]:
-        cam = next(iter(rec.cameras.values()))
+        cams = chk.registered_cameras(rec)
+        th = self.config.thresholds()
         witnesses = chk.pair_witnesses(
             rec,
             image_ids,
@@ -360,15 +388,15 @@ class SfmStage(Stage):
         consistency = chk.pair_consistency(witnesses, self.config.pair_min_explained_share)
         values = {
             "registered_ratio": rec.num_reg_images() / n,
-            "fov_deg": chk.fov_deg(cam),
-            "focal_px": float(np.mean([cam.focal_length_x, cam.focal_length_y])),
-            "distortion_ratio": chk.distortion_ratio(cam),
+            "fov_deg": chk.clip_fov_deg(cams, th.min_fov_deg, th.max_fov_deg),
+            "focal_px": float(np.median([chk.mean_focal(c) for c in cams])),
+            "distortion_ratio": max(chk.distortion_ratio(c) for c in cams),
             "median_parallax_deg": chk.median_parallax_deg(rec),
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
         }
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
-        if focal_estimated and chk.first_failure(values, self.config.thresholds()) is None:
+        if focal_estimated and chk.first_failure(values, th) is None:
             values["focal_sensitivity"] = chk.focal_sensitivity(rec)
         return values

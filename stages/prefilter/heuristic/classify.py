@@ -34,6 +34,7 @@ def classify(
     cfg: Any, frames: list[np.ndarray], entries: list[dict[str, Any]], source: str, source_kind: str
 ) -> HeuristicResult:
     """Scores and verdict for one clip. ``frames``: ingest RGB frames; ``cfg``: the prefilter Config."""
+    own_size = frames
     frames = common_size(frames)
     gray = [to_gray(f, cfg.work_side) for f in frames]
 
@@ -53,6 +54,11 @@ def classify(
     screen = flat >= cfg.screen_min_flat and palette <= cfg.screen_max_palette
 
     par = parallax.parallax_scores(gray, span=cfg.parallax_span, anchors=cfg.parallax_anchors)
+    if par.n_pairs == 0 and source_kind != "video":
+        # a photo collection: nothing to track from frame to frame; match the photos, each at its own size
+        par = parallax.matched_parallax_scores(
+            [to_gray(f, cfg.work_side) for f in own_size], anchors=cfg.parallax_anchors
+        )
     moving_camera = par.motion >= cfg.stationary_max_motion
     ratio, n_moving = blur.blur_ratio(gray, min_motion_px=cfg.blur_min_motion_px)
     ov, box = (

@@ -69,21 +69,31 @@ def score_margin(scores: np.ndarray, cuts: list[int], min_score: float) -> float
     return float(rest.max() / min_score) if len(rest) else 0.0
 
 
+def sift_matches(
+    a: np.ndarray, b: np.ndarray, n_features: int = 1000, ratio: float = 0.8
+) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT matches (Lowe's ratio test) between grey frames ``a`` and ``b`` (any sizes): (M, 2) float32
+    pixel positions in ``a`` and in ``b``; empty when either frame has fewer than 8 features."""
+    sift = cv2.SIFT_create(n_features)
+    ka, da = sift.detectAndCompute(a, None)
+    kb, db = sift.detectAndCompute(b, None)
+    empty = np.zeros((0, 2), np.float32)
+    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+        return empty, empty
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, *rest in pairs if rest and m.distance < ratio * rest[0].distance]
+    if not good:
+        return empty, empty
+    return np.float32([ka[m.queryIdx].pt for m in good]), np.float32([kb[m.trainIdx].pt for m in good])
+
+
 def shares_scene(a: np.ndarray, b: np.ndarray, *, min_inliers: int) -> tuple[bool, int]:
     """Do grey frames ``a`` and ``b`` see the same rigid scene? SIFT + ratio test + fundamental-matrix
     RANSAC; (inliers >= min_inliers, inliers). Confirms a candidate cut where frames are sparse (image
     folders), where flow cannot follow large motion."""
-    sift = cv2.SIFT_create(1000)
-    ka, da = sift.detectAndCompute(a, None)
-    kb, db = sift.detectAndCompute(b, None)
-    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
-        return False, 0
-    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-    good = [m for m, *rest in pairs if rest and m.distance < 0.8 * rest[0].distance]
-    if len(good) < 8:
-        return False, len(good)
-    pa = np.float32([ka[m.queryIdx].pt for m in good])
-    pb = np.float32([kb[m.trainIdx].pt for m in good])
+    pa, pb = sift_matches(a, b)
+    if len(pa) < 8:
+        return False, len(pa)
     F, inl = find_fundamental(pa, pb, 1.5)
     n = int(inl.sum()) if F is not None and inl is not None else 0
     return n >= min_inliers, n

@@ -14,6 +14,10 @@ frames (forward-backward checked) for up to ``span`` frames. For each anchor and
   noise. Translation in front of depth leaves a residual no homography removes.
 
 Clip scores are medians over anchors. Units: fraction of the image diagonal (resolution-free).
+
+Photos of a collection (an image folder of unrelated shots) share no continuous motion for KLT to follow:
+when no anchor keeps its tracks, :func:`matched_parallax_scores` measures the same two scores on SIFT
+matches between consecutive frames, each at its own size.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import cv2
 import numpy as np
 
 from stages.common.usac import find_fundamental
+from stages.prefilter.heuristic.cuts import sift_matches
 
 _LK = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
 
@@ -38,13 +43,15 @@ class ParallaxScores:
 
 def track(gray: Sequence[np.ndarray], start: int, span: int, *, min_points: int = 30) -> tuple[np.ndarray, np.ndarray]:
     """Track corners of ``gray[start]`` through the next frames; (p0, p1) (M, 2) float32 at the last
-    frame reached (stops early when fewer than ``min_points`` survive)."""
+    frame reached (stops early when fewer than ``min_points`` survive; empty when not even the next frame
+    keeps that many)."""
     p0 = cv2.goodFeaturesToTrack(gray[start], maxCorners=800, qualityLevel=0.01, minDistance=5, blockSize=5)
     if p0 is None:
         return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
     p0 = p0.reshape(-1, 2)
     cur, keep = p0.copy(), np.ones(len(p0), bool)
-    best = (p0, p0)
+    # nothing followed into the next frame: no pair (not a zero-motion pair, which reads as a still camera)
+    best = (np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32))
     for j in range(start + 1, min(start + span + 1, len(gray))):
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(gray[j - 1], gray[j], cur.reshape(-1, 1, 2), None, **_LK)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(gray[j], gray[j - 1], nxt, None, **_LK)
@@ -106,6 +113,28 @@ def parallax_scores(
         m, p = pair_parallax(p0, p1, threshold_px, (gray[0].shape[1], gray[0].shape[0]))
         motions.append(m / diag)
         parallaxes.append(p / diag)
+    if not motions:
+        return ParallaxScores(0.0, 0.0, 0)
+    return ParallaxScores(float(np.median(motions)), float(np.median(parallaxes)), len(motions))
+
+
+def matched_parallax_scores(gray: Sequence[np.ndarray], *, anchors: int, threshold_px: float = 1.0) -> ParallaxScores:
+    """:class:`ParallaxScores` from SIFT matches between up to ``anchors`` evenly spread consecutive pairs of
+    (h, w) uint8 grey frames (sizes may differ; units: the diagonal of the pair's first frame). A pair with
+    fewer than 15 matches does not count."""
+    n = len(gray)
+    if n < 2:
+        return ParallaxScores(0.0, 0.0, 0)
+    starts = sorted({round(i * (n - 2) / max(anchors - 1, 1)) for i in range(anchors)}) if n > 2 else [0]
+    motions, parallaxes = [], []
+    for s in starts:
+        p0, p1 = sift_matches(gray[s], gray[s + 1])
+        if len(p0) < 15:
+            continue
+        h, w = gray[s].shape[:2]
+        m, p = pair_parallax(p0, p1, threshold_px, (w, h))
+        motions.append(m / float(np.hypot(h, w)))
+        parallaxes.append(p / float(np.hypot(h, w)))
     if not motions:
         return ParallaxScores(0.0, 0.0, 0)
     return ParallaxScores(float(np.median(motions)), float(np.median(parallaxes)), len(motions))
