@@ -6,6 +6,8 @@ For each clip, ingest runs once (defaults); then, on its frames:
             then incremental_mapping and global_mapping (seconds include extraction and matching)
   colmap    Debian's `colmap` CLI: feature_extractor, sequential/exhaustive_matcher, mapper (skipped with a
             note when `colmap` is not on PATH)
+When the input came with a calibration (KITTI's calib.txt, read by ingest), both baselines get it too: a
+PINHOLE camera with those parameters, held fixed in bundle adjustment.
 Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures).
 ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
@@ -87,30 +89,52 @@ def largest(models) -> object | None:
     return recs[0] if recs else None
 
 
-def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path) -> dict[str, tuple[float, object]]:
+def _colmap_params(k) -> str:
+    """PINHOLE fx,fy,cx,cy in COLMAP's convention (pixel centres at +0.5) of a (3, 3) K in ours."""
+    return ",".join(str(float(v)) for v in (k[0][0], k[1][1], k[0][2] + 0.5, k[1][2] + 0.5))
+
+
+def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> dict[str, tuple[float, object]]:
+    """``k``: the input's calibration (our convention) when it came with one: a user would give it to
+    pycolmap too (PINHOLE, held fixed in bundle adjustment)."""
     import pycolmap
 
     db = tmp / "pyc.db"
+    reader = pycolmap.ImageReaderOptions()
+    if k is not None:
+        reader.camera_model, reader.camera_params = "PINHOLE", _colmap_params(k)
     t = time.perf_counter()
     pycolmap.extract_features(
-        db, frames_dir, camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=pycolmap.FeatureExtractionOptions()
+        db,
+        frames_dir,
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=pycolmap.FeatureExtractionOptions(),
     )
     if ordered:
         pycolmap.match_sequential(db)
     else:
         pycolmap.match_exhaustive(db)
     t_feat = time.perf_counter() - t
+    inc, glo = pycolmap.IncrementalPipelineOptions(), pycolmap.GlobalPipelineOptions()
+    if k is not None:
+        inc.ba_refine_focal_length = inc.ba_refine_extra_params = inc.ba_refine_principal_point = False
+        ba = glo.mapper.bundle_adjustment
+        ba.refine_focal_length = ba.refine_extra_params = ba.refine_principal_point = False
     out = {}
-    for kind, fn in (("incremental", pycolmap.incremental_mapping), ("global", pycolmap.global_mapping)):
+    for kind, fn, opts in (
+        ("incremental", pycolmap.incremental_mapping, inc),
+        ("global", pycolmap.global_mapping, glo),
+    ):
         d = tmp / f"pyc-{kind}"
         d.mkdir()
         t = time.perf_counter()
-        rec = largest(fn(db, frames_dir, d))
+        rec = largest(fn(db, frames_dir, d, opts))
         out[kind] = (t_feat + time.perf_counter() - t, rec)
     return out
 
 
-def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path) -> tuple[float, object] | None:
+def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> tuple[float, object] | None:
     import pycolmap
 
     exe = shutil.which("colmap")
@@ -130,6 +154,7 @@ def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path) -> tuple[float, objec
             "1",
             "--SiftExtraction.use_gpu",
             "0",
+            *(["--ImageReader.camera_model", "PINHOLE", "--ImageReader.camera_params", _colmap_params(k)] if k else []),
         ],
         [
             exe,
@@ -139,7 +164,17 @@ def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path) -> tuple[float, objec
             "--SiftMatching.use_gpu",
             "0",
         ],
-        [exe, "mapper", "--database_path", str(db), "--image_path", str(frames_dir), "--output_path", str(sparse)],
+        [
+            exe,
+            "mapper",
+            "--database_path",
+            str(db),
+            "--image_path",
+            str(frames_dir),
+            "--output_path",
+            str(sparse),
+            *(["--Mapper.ba_refine_focal_length", "0", "--Mapper.ba_refine_extra_params", "0"] if k else []),
+        ],
     ]
     t = time.perf_counter()
     for c in cmds:  # a mapper that finds no model exits non-zero: that is a result (nothing registered)
@@ -181,15 +216,19 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
         "status": sfm["status"],
         "mapper": sfm["mapper"],
         "reason": sfm["reason"],
+        "intrinsics": sfm["intrinsics_source"],
     }
     if baselines:
         ordered = rows["matches"]["ordered"]
         base = tmp / f"b-{name}"
         base.mkdir()
-        for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base).items():
+        # the input's calibration (KITTI's calib.txt) goes to the baselines too
+        k = frames[0].get("intrinsics") if sfm["intrinsics_source"] == "input" else None
+        res["baselines_calibrated"] = k is not None
+        for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base, k).items():
             a3, a30, reg = score_rec(rec, frames, gt)
             res[f"pycolmap_{kind}"] = {"seconds": s, "auc3": a3, "auc30": a30, "registered": reg}
-        cli = colmap_cli(frames_dir, ordered, base)
+        cli = colmap_cli(frames_dir, ordered, base, k)
         if cli is None:
             res["colmap_cli"] = "skipped: `colmap` not on PATH (apt-get install -y colmap)"
         else:
@@ -288,7 +327,8 @@ def format_row(r: dict) -> str:
             )
         elif v is not None:
             parts.append(f"{key}: {v}")
-    parts.append(f"[ours {ours['status']} {ours['mapper']} {ours['reason'] or ''}]")
+    cal = " (input calibration, baselines given it too)" if r.get("baselines_calibrated") else ""
+    parts.append(f"[ours {ours['status']} {ours['mapper']} {ours['reason'] or ''}{cal}]")
     return " | ".join(parts)
 
 

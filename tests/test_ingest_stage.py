@@ -147,3 +147,53 @@ def test_sampling_options_and_relative_paths(shared_data, tmp_path):
         (tmp_path / "w2" / rows[str((tmp_path / "bikes.mp4").resolve())]["artifact_dir"] / "frames.json").read_text()
     )
     assert len(frames) == 30 and frames[0]["source"] == 0 and frames[-1]["source"] == 245
+
+
+def test_a_calibration_that_comes_with_the_input_is_scaled_into_frames_json(shared_data, tmp_path):
+    """KITTI's calib.txt beside ``image_l`` (fx = 707.0912, cx = 601.8873, cy = 183.1104 at 1226 x 370), a JSON
+    sidecar beside a video, and a malformed sidecar: the first two reach frames.json at the written size
+    (c' = (c + 0.5) s - 0.5, f' = f s), the last is a failed row naming the file, and a folder without
+    either has no intrinsics."""
+    from stages.common.geometry import scale_intrinsics
+
+    video = write_video(tmp_path / "clip.mp4", [np.full((48, 64, 3), 40 * i, np.uint8) for i in range(4)])
+    (tmp_path / "clip.mp4.intrinsics.json").write_text(
+        json.dumps({"fx": 100.0, "fy": 101.0, "cx": 63.5, "cy": 47.5, "width": 128, "height": 96})
+    )
+    bad = make_image_folder(tmp_path / "bad", 3)
+    (bad / "intrinsics.json").write_text('{"fx": 100}')
+    plain = make_image_folder(tmp_path / "plain", 3)
+    kitti = shared_data / "kitti_odometry_seq_a" / "image_l"
+    _, rows = run_ingest(tmp_path / "w", write_list(tmp_path / "l.txt", [kitti, video, bad, plain]))
+
+    def frames(src: Path) -> list[dict]:
+        return json.loads((tmp_path / "w" / rows[str(src.resolve())]["artifact_dir"] / "frames.json").read_text())
+
+    row = rows[str(kitti.resolve())]
+    assert row["status"] == "ok" and row["calibration"] == str((kitti.parent / "calib.txt").resolve())
+    k_src = np.array([[707.0912, 0, 601.8873], [0, 707.0912, 183.1104], [0, 0, 1]])
+    f0 = frames(kitti)[0]
+    expected = scale_intrinsics(k_src, f0["width"] / 1226, f0["height"] / 370)
+    np.testing.assert_allclose(f0["intrinsics"], expected, rtol=1e-9)
+    assert f0["intrinsics"][0][0] == pytest.approx(707.0912 * 640 / 1226, rel=2e-3)
+
+    v0 = frames(video)[0]
+    np.testing.assert_allclose(v0["intrinsics"], [[50.0, 0, 31.5], [0, 50.5, 23.5], [0, 0, 1]], rtol=1e-9)
+    assert rows[str(bad.resolve())]["status"] == "failed"
+    assert "CalibrationError" in rows[str(bad.resolve())]["error_type"]
+    assert "intrinsics.json" in rows[str(bad.resolve())]["error"]
+    assert rows[str(plain.resolve())]["calibration"] is None and "intrinsics" not in frames(plain)[0]
+
+
+def test_a_calibration_for_another_aspect_ratio_is_refused(tmp_path):
+    from stages.ingest.calibration import CalibrationError, find_calibration
+
+    folder = make_image_folder(tmp_path / "f", 2)
+    (folder / "intrinsics.json").write_text(
+        json.dumps({"fx": 1, "fy": 1, "cx": 0, "cy": 0, "width": 100, "height": 100})
+    )
+    cal = find_calibration(folder)
+    assert cal is not None and cal.size == (100, 100)
+    with pytest.raises(CalibrationError, match="aspect"):
+        cal.for_frame((64, 48), (64, 48))
+    np.testing.assert_allclose(cal.for_frame((200, 200), (50, 50))[0], [0.5, 0, -0.25])  # from its 100 x 100

@@ -75,24 +75,16 @@ def score(workdir: Path, row: dict, gt):
     return evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
 
 
-# case -> (image folder, extra configs, min AUC@3, min AUC@30); "CALIBRATED" = the case's GT intrinsics given
-CALIBRATED = "calibrated"
+# case -> (image folder, extra configs, min AUC@3, min AUC@30)
 REAL = {
     "strecha_fountain_p11": ("images", {}, 60.0, 95.0),
     # its lens has a 24 deg field of view: the paper's [30, 120] deg check would reject it by design
     "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}, 60.0, 95.0),
-    # forward driving: the focal length is unobservable (see test_forward_driving_without_calibration_...)
-    "kitti_odometry_seq_a": ("image_l", CALIBRATED, 60.0, 95.0),
+    # forward driving: the focal length is unobservable (test_forward_driving_without_calibration_...); the
+    # case's calib.txt comes with the images and ingest reads it (measured: AUC@3 100.0)
+    "kitti_odometry_seq_a": ("image_l", {}, 60.0, 95.0),
     "instant_ngp_fox": ("images", {}, None, 95.0),  # a COLMAP reference, not GT
 }
-
-
-def _calibrated(shared_data: Path, case: str, root: Path) -> dict:
-    """sfm settings that take the case's GT intrinsics (converted to a unified-layout scene under root)."""
-    from annotate.gt import ReaderOptions, convert
-
-    convert(shared_data / case, root / case, "auto", ReaderOptions())
-    return {"sfm": {"intrinsics": "reference", "reference_root": str(root)}}
 
 
 @pytest.mark.slow
@@ -101,12 +93,11 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
     from annotate.gt import ReaderOptions, read_gt
 
     folder, configs, min3, min30 = REAL[case]
-    if configs == CALIBRATED:
-        configs = _calibrated(shared_data, case, tmp_path / "ref")
     rows = run_case(tmp_path / "w", shared_data / case / folder, configs)
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert row["registered_ratio"] == 1.0
+    assert row["intrinsics_source"] == ("input" if case.startswith("kitti") else "estimated")
     m = score(tmp_path / "w", row, read_gt(shared_data / case, options=ReaderOptions(load_images=False)))
     assert m.auc30 >= min30
     if min3 is not None:
@@ -117,10 +108,13 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
 def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(shared_data, tmp_path):
     """KITTI drives straight ahead: bundle adjustment fits the frames equally well (median error within 1 %)
     with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary (measured: 19 %
-    too long). The default run must reject the clip for it rather than export wrong intrinsics and depth."""
-    rows = run_case(tmp_path / "w", shared_data / "kitti_odometry_seq_a" / "image_l", {})
+    too long). Without its calib.txt (``sfm.intrinsics = "estimate"``) the run must reject the clip for it
+    rather than export wrong intrinsics and depth."""
+    rows = run_case(
+        tmp_path / "w", shared_data / "kitti_odometry_seq_a" / "image_l", {"sfm": {"intrinsics": "estimate"}}
+    )
     (row,) = rows["sfm"]
-    assert row["registered_ratio"] == 1.0
+    assert row["registered_ratio"] == 1.0 and row["intrinsics_source"] == "estimated"
     assert row["status"] == "rejected" and row["failed_check"] == "focal_sensitivity", row["reason"]
     assert row["focal_sensitivity"] < 1.05
 
@@ -272,6 +266,28 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
         assert not 30.0 <= row["fov_deg"] <= 120.0, row["reason"]
     else:  # the 2-thread mappers are not bit-reproducible; another model may fail another check first
         assert row["failed_check"] in MAPPER_CHECKS, row["reason"]
+
+
+@pytest.mark.slow
+def test_forward_motion_with_its_calibration_beside_the_video_is_accepted_and_accurate(synth, tmp_path):
+    """The same clip with ``static-forward.mp4.intrinsics.json`` (the renderer's K) beside it: ingest reads the
+    calibration, sfm holds it fixed, and the clip that is rejected without it is exported (measured: AUC@3
+    99.8, 24 of 24 frames)."""
+    from stages.common.layout import read_scene
+
+    gt = read_scene(synth / "gt" / "static-forward", load_images=False, load_depths=False)
+    video = tmp_path / "static-forward.mp4"
+    shutil.copy(synth / "videos" / "static-forward.mp4", video)
+    k = gt.intrinsics[0]
+    h, w = read_scene(synth / "gt" / "static-forward", load_depths=False).images[0].shape[:2]
+    (tmp_path / "static-forward.mp4.intrinsics.json").write_text(
+        json.dumps({"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2], "width": w, "height": h})
+    )
+    (row,) = run_case(tmp_path / "w", video, {})["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["intrinsics_source"] == "input" and row["focal_px"] == pytest.approx(k[0, 0], rel=0.02)
+    m = score(tmp_path / "w", row, gt)
+    assert m.auc3 >= 80 and m.registered_fraction == 1.0
 
 
 @pytest.fixture(scope="module")

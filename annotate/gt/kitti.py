@@ -23,6 +23,7 @@ from annotate.gt.base import (
     output_names,
     rigid_from_c2w,
 )
+from stages.common.calib_files import KITTI_IMAGE_DIRS, parse_kitti_projections
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
@@ -30,7 +31,7 @@ logger = logging.getLogger(__name__)
 NAME = "kitti"
 DESCRIPTION = "KITTI odometry: calib.txt (P0..P3) + poses.txt (camera-to-world) + image_0|image_l"
 
-_IMAGE_DIRS = {"image_0": 0, "image_l": 0, "image_1": 1, "image_r": 1, "image_2": 2, "image_3": 3}
+_IMAGE_DIRS = KITTI_IMAGE_DIRS
 
 
 def detect(src: Path) -> bool:
@@ -39,21 +40,10 @@ def detect(src: Path) -> bool:
 
 def parse_calib(path: Path) -> list[np.ndarray]:
     """``calib.txt`` -> projection matrices [P0, P1, ...], each (3, 4); 'P0:' prefixes optional."""
-    mats = []
-    for line in path.read_text().splitlines():
-        tok = line.split()
-        if tok and tok[0].endswith(":"):
-            if not tok[0].startswith("P"):
-                continue  # e.g. 'Tr:' (velodyne-to-camera), not a projection
-            tok = tok[1:]
-        if not tok:
-            continue
-        if len(tok) != 12:
-            raise GTError(f"{path}: a projection line needs 12 numbers, found {len(tok)}")
-        mats.append(np.array(tok, dtype=np.float64).reshape(3, 4))
-    if not mats:
-        raise GTError(f"{path}: no projection matrices")
-    return mats
+    try:
+        return parse_kitti_projections(path.read_text())
+    except ValueError as exc:
+        raise GTError(f"{path}: {exc}") from None
 
 
 def parse_poses(path: Path) -> np.ndarray:

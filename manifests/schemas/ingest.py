@@ -24,5 +24,6 @@ INGEST = register_schema(
         pa.field("height", pa.int32()),
         pa.field("scale", pa.float64()),  # written / source size (first frame)
         pa.field("uniform_size", pa.bool_()),
+        pa.field("calibration", pa.string()),  # the calibration file that came with the input (null: none)
     ],
 )

@@ -11,7 +11,7 @@ SFM = register_schema(
     [
         pa.field("mapper", pa.string()),  # "incremental" | "global" | "reference" (poses given)
         pa.field("init", pa.string()),  # "essential" | "feed-forward:<backend>"
-        pa.field("intrinsics_source", pa.string()),  # "estimated" | "reference"
+        pa.field("intrinsics_source", pa.string()),  # "estimated" | "input" (the input's calibration) | "reference"
         pa.field("n_cameras", pa.int64()),  # 1: one shared camera; n_frames: one per frame (a photo collection)
         pa.field("n_frames", pa.int64()),
         pa.field("n_registered", pa.int64()),

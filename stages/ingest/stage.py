@@ -4,10 +4,13 @@ Artifacts (in the stage's artifact directory)::
 
     frames/00000.png ...   RGB frames in display orientation, max side <= ``max_side``
     frames.json            [{"name": "00000.png", "source": <decoded-frame index | file name>,
-                             "width": w, "height": h, "scale": s}, ...]
+                             "width": w, "height": h, "scale": s, "source_width": W, "source_height": H,
+                             "intrinsics": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (only with a calibration)},
+                            ...]
 
 ``scale`` is written-size / source-size per frame; an intrinsics matrix of the source maps to the
-written frame with c' = (c + 0.5) s - 0.5, f' = f s.
+written frame with c' = (c + 0.5) s - 0.5, f' = f s. ``intrinsics``: the calibration that came with the
+input (:mod:`stages.ingest.calibration`), at the written frame's size, pixel centres at integers.
 """
 
 from __future__ import annotations
@@ -16,12 +19,14 @@ import json
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
 
 from manifests.schemas.ingest import INGEST
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
+from stages.ingest.calibration import find_calibration
 from stages.ingest.media import MediaInfo, content_hash, folder_sizes, probe, read_frames, sample_indices
 from stages.registry import register
 
@@ -45,6 +50,7 @@ class Config(StageConfig):
     dense_min_frames: int = 24  #: a video that target_fps would sample below this gets this many frames, evenly
     max_side: int = 640  #: longest side of written frames, pixels (never upscaled)
     png_compression: int = 1  #: 0-9; lossless either way, 1 is fast
+    calibration: bool = True  #: read a calibration file that comes with the input (stages.ingest.calibration)
 
     def __post_init__(self) -> None:
         if self.target_fps is not None and self.target_fps <= 0:
@@ -56,7 +62,7 @@ class Config(StageConfig):
 @register
 class IngestStage(Stage):
     name = "ingest"
-    version = 1
+    version = 2
     requires = ()
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
@@ -108,9 +114,13 @@ class IngestStage(Stage):
         if len(entries) != len(indices):
             raise IngestError(f"decoded {len(entries)} of {len(indices)} requested frames")
         src_sizes = _source_sizes(info, entries)
+        cal = find_calibration(Path(clip.source)) if cfg.calibration else None
         for e, (sw, sh) in zip(entries, src_sizes, strict=True):
             e["scale"] = e["width"] / sw if sw else 1.0
             e["source_width"], e["source_height"] = sw, sh
+            if cal is not None:
+                e["intrinsics"] = cal.for_frame((sw, sh), (e["width"], e["height"])).tolist()
+        columns["calibration"] = str(cal.path) if cal is not None else None
         (ctx.artifact_dir / "frames.json").write_text(json.dumps(entries, indent=0))
         columns.update(
             n_frames=len(entries),

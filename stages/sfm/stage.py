@@ -57,7 +57,10 @@ class Config(StageConfig):
     )
     initialiser: Literal["none", "reference"] = "none"  #: initialiser backend
     reference_root: str | None = None  #: unified-layout scene root for the reference initialiser / intrinsics
-    intrinsics: Literal["estimate", "reference"] = "estimate"  #: reference: known intrinsics from reference_root
+    intrinsics: Literal["auto", "estimate", "reference"] = (
+        "auto"  #: auto: the input's calibration (ingest) when it comes with one, else estimated; estimate:
+    )
+    #: always estimated; reference: known intrinsics from reference_root
     refine: bool = True  #: bundle-adjust initialiser poses (false keeps them, e.g. GT poses)
     init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
     min_pair_inliers: int = 15  #: a verified pair with fewer matches does not reach the mapper
@@ -122,22 +125,27 @@ MAPPER_CHECKS = (
 
 
 def clip_cameras(
-    sizes: list[tuple[int, int]], per_frame: bool, known: Initialisation | None, cfg: Config
+    sizes: list[tuple[int, int]], per_frame: bool, known_k: list[np.ndarray | None] | None, cfg: Config
 ) -> list[pycolmap.Camera]:
     """The clip's cameras: one shared (a list of one, at the first frame's (width, height)) or one per frame
-    at its own size. ``known``: an initialisation whose intrinsics are used as given (PINHOLE); the shared
-    camera takes those of the first frame it knows, and with one camera per frame every frame must be known."""
-    if known is not None and per_frame and not known.known.all():
+    at its own size. ``known_k``: per frame a (3, 3) K (our convention) to use as given (PINHOLE), or None
+    where unknown; the shared camera takes the first known one, and with one camera per frame every
+    frame's must be known."""
+    if known_k is not None and not any(k is not None for k in known_k):
+        raise InitialiserError("known intrinsics requested, but no frame has any")
+    if known_k is not None and per_frame and any(k is None for k in known_k):
         raise InitialiserError(
-            f"sfm.intrinsics = 'reference' with one camera per frame: {int((~known.known).sum())} of "
-            f"{len(known.known)} frames have no reference intrinsics"
+            f"known intrinsics with one camera per frame: {sum(k is None for k in known_k)} of "
+            f"{len(known_k)} frames have none"
         )
-    k_of = (lambda q: None) if known is None else (lambda q: known.intrinsics[q])
     if not per_frame:
-        q = 0 if known is None else int(np.argmax(known.known))
+        k = None if known_k is None else next(k for k in known_k if k is not None)
         w, h = sizes[0]
-        return [make_camera(w, h, k_of(q), cfg.camera_model, cfg.focal_prior_factor)]
-    return [make_camera(w, h, k_of(q), cfg.camera_model, cfg.focal_prior_factor) for q, (w, h) in enumerate(sizes)]
+        return [make_camera(w, h, k, cfg.camera_model, cfg.focal_prior_factor)]
+    return [
+        make_camera(w, h, None if known_k is None else known_k[q], cfg.camera_model, cfg.focal_prior_factor)
+        for q, (w, h) in enumerate(sizes)
+    ]
 
 
 @dataclass
@@ -219,8 +227,20 @@ class SfmStage(Stage):
         init: Initialisation | None = None
         if initialiser is not None and (cfg.intrinsics == "reference" or cfg.init == "feed-forward"):
             init = initialiser.initialise(clip.source, frames)
-        focal_estimated = cfg.intrinsics != "reference"
-        cameras = clip_cameras(frame_sizes, per_frame, None if focal_estimated else init, cfg)
+        known_k, source = None, "estimated"
+        if cfg.intrinsics == "reference":
+            assert init is not None
+            known_k, source = (
+                [k if ok else None for k, ok in zip(init.intrinsics, init.known, strict=True)],
+                "reference",
+            )
+        elif cfg.intrinsics == "auto":
+            entry = {f["name"]: f for f in frames}
+            given = [entry.get(name, {}).get("intrinsics") for name in data.frames]
+            if all(k is not None for k in given):
+                known_k, source = [np.asarray(k, dtype=np.float64) for k in given], "input"
+        focal_estimated = known_k is None
+        cameras = clip_cameras(frame_sizes, per_frame, known_k, cfg)
         db = out / "database.db"
         log_path = out / "colmap.log"
         image_ids = build_database(
@@ -299,7 +319,7 @@ class SfmStage(Stage):
             "init": best.init,
             "n_frames": n,
             "n_models": best.n_models,
-            "intrinsics_source": "estimated" if focal_estimated else "reference",
+            "intrinsics_source": source,
             "n_cameras": len(cameras),
             "movers": movers,
             "mapper_seconds": time.perf_counter() - t,

@@ -1,0 +1,90 @@
+"""Camera calibration that comes with an input: ingest reads it, and sfm takes it as known intrinsics.
+
+Looked for, in this order:
+
+- ``<video>.intrinsics.json`` beside a video file, or ``intrinsics.json`` inside an image folder:
+  ``{"fx": .., "fy": .., "cx": .., "cy": .., "width": W, "height": H}``, pixels of a W x H image (the source
+  size when W, H are left out; a video's in display orientation), pixel centres at integers (OpenCV's
+  convention);
+- KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
+  ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size.
+
+Either way the frames are taken to be undistorted (rectified) pinhole images with that K. A calibration
+file that is there but cannot be read is an error (a ``failed`` row), never silently ignored: the clip
+would otherwise be reconstructed with an estimated focal length that the user meant to fix.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.base import StageError
+from stages.common.calib_files import KITTI_IMAGE_DIRS, parse_kitti_projections
+from stages.common.geometry import scale_intrinsics
+
+
+class CalibrationError(StageError):
+    """A calibration file beside the input exists but is malformed or does not fit the images."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """``k``: (3, 3) pixel intrinsics, pixel centres at integers, for an image of ``size`` = (width, height)
+    (None: the source's own size); ``path``: the file it came from."""
+
+    k: np.ndarray
+    size: tuple[int, int] | None
+    path: Path
+
+    def for_frame(self, source_size: tuple[int, int], frame_size: tuple[int, int]) -> np.ndarray:
+        """(3, 3) K for a frame of ``frame_size`` written from a source image of ``source_size``."""
+        if not all(source_size):
+            raise CalibrationError(f"{self.path}: the source's size is unknown; the calibration cannot be scaled")
+        ref = self.size or source_size
+        if abs((ref[0] / ref[1]) / (source_size[0] / source_size[1]) - 1) > 0.01:
+            raise CalibrationError(
+                f"{self.path}: calibrated for {ref[0]}x{ref[1]}, but the source is {source_size[0]}x{source_size[1]}"
+                " (another aspect ratio)"
+            )
+        return scale_intrinsics(self.k, frame_size[0] / ref[0], frame_size[1] / ref[1])
+
+
+def sidecar_path(source: Path) -> Path:
+    """Where the JSON calibration of ``source`` goes (the file need not exist)."""
+    return source / "intrinsics.json" if source.is_dir() else source.with_name(source.name + ".intrinsics.json")
+
+
+def _read_json(path: Path) -> Calibration:
+    try:
+        d = json.loads(path.read_text())
+        k = np.array([[float(d["fx"]), 0.0, float(d["cx"])], [0.0, float(d["fy"]), float(d["cy"])], [0, 0, 1.0]])
+        size = (int(d["width"]), int(d["height"])) if "width" in d and "height" in d else None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CalibrationError(f"{path}: cannot read fx, fy, cx, cy: {exc!r}") from None
+    if not (k[0, 0] > 0 and k[1, 1] > 0) or (size is not None and min(size) <= 0):
+        raise CalibrationError(f"{path}: focal lengths and size must be positive")
+    return Calibration(k, size, path)
+
+
+def _read_kitti(path: Path, camera: int) -> Calibration:
+    try:
+        projections = parse_kitti_projections(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise CalibrationError(f"{path}: {exc}") from None
+    if camera >= len(projections):
+        raise CalibrationError(f"{path}: no P{camera} for camera {camera}")
+    return Calibration(projections[camera][:, :3].copy(), None, path)
+
+
+def find_calibration(source: Path) -> Calibration | None:
+    """The calibration that comes with ``source`` (a video file or an image folder), or None."""
+    sidecar = sidecar_path(source)
+    if sidecar.is_file():
+        return _read_json(sidecar)
+    if source.is_dir() and source.name in KITTI_IMAGE_DIRS and (source.parent / "calib.txt").is_file():
+        return _read_kitti(source.parent / "calib.txt", KITTI_IMAGE_DIRS[source.name])
+    return None
