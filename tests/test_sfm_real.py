@@ -105,6 +105,28 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not REAL_MASKS, reason="needs the masks stage (movers trigger the cross-check)")
+def test_a_witness_mapper_that_fails_on_one_seed_gets_another(shared_data, tmp_path):
+    """KITTI as the acceptance run takes it (24 frames at 480 px; the pre-filter reads the street as Dynamic,
+    so the other mapper must confirm the model). The incremental mapper on RANSAC seed 0 returns a wrong model (AUC@30
+    40.3; seeds 1-4 give 99.9-100), its pair consistency (0.69) says so, and the global model (100.0) used to
+    be rejected for want of a witness (mapper agreement 0). The witness now runs again on seed 1."""
+    from annotate.gt import ReaderOptions, read_gt
+
+    configs = {"ingest": {"max_frames": 24, "max_side": 480}}
+    rows = run_case(
+        tmp_path / "w", shared_data / "kitti_odometry_seq_a" / "image_l", configs, "ingest,prefilter,masks,matches,sfm"
+    )
+    (row,) = rows["sfm"]
+    assert row["movers"] is True
+    assert row["status"] == "ok", row["reason"]
+    assert row["mapper_agreement"] >= 0.9
+    gt = read_gt(shared_data / "kitti_odometry_seq_a", options=ReaderOptions(load_images=False))
+    m = score(tmp_path / "w", row, gt)
+    assert m.auc3 >= 90.0 and m.registered_fraction == 1.0
+
+
+@pytest.mark.slow
 def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(shared_data, tmp_path):
     """KITTI drives straight ahead: bundle adjustment fits the frames equally well (median error within 1 %)
     with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary (measured: 19 %
@@ -147,8 +169,11 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
     import pycolmap
 
     images = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
-    rows = run_case(tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0}}, "ingest,prefilter,matches,sfm")
+    rows = run_case(tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0}}, "ingest,prefilter,masks,matches,sfm")
     assert rows["prefilter"][0]["status"] == "ok", rows["prefilter"][0]["reason"]
+    if REAL_MASKS:  # photos of 8 sizes: people boxes only, no frame-to-frame motion masks
+        assert rows["masks"][0]["status"] == "ok", rows["masks"][0]["error"]
+        assert rows["masks"][0]["masked_fraction"] < 0.2
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert row["n_cameras"] == row["n_frames"] == row["n_registered"] == 10

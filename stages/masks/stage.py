@@ -2,7 +2,7 @@
 
 Artifacts: ``masks/NNNNN.png`` (uint8, 255 = movable / moving; one per ingest frame, same name and size).
 Backends (``Config.backend``): ``motion`` (default, CPU: flow vs camera geometry + HOG people,
-:mod:`.motion`), ``grounding_dino`` (open-vocabulary boxes, :mod:`.grounding_dino`), ``gt`` (ground-truth
+:mod:`.motion`; HOG people only on a photo collection, whose frames differ in size), ``grounding_dino`` (open-vocabulary boxes, :mod:`.grounding_dino`), ``gt`` (ground-truth
 masks from ``gt_root``, :mod:`.gt_backend`). With ``prefilter`` in the run, its rejection stops the clip.
 """
 
@@ -125,22 +125,30 @@ class MasksStage(Stage):
         )
 
     def _motion(self, frames: list[np.ndarray]) -> tuple[list[np.ndarray], int]:
+        """Motion masks and HOG people boxes. Frames of several sizes are a photo collection: nothing moves
+        from one photo to the next in a way flow can follow, so only the people boxes are masked."""
         from stages.masks.motion import people_boxes, raw_masks
 
         cfg = self.config
         gray = [to_gray(f, cfg.work_side) for f in frames]
-        raw = raw_masks(
-            gray,
-            residual_px=cfg.residual_px,
-            residual_rel=cfg.residual_rel,
-            target_px=cfg.target_flow_px,
-            max_gap=cfg.max_gap,
-            focal_frac=cfg.focal_frac,
-        )
-        small = [
-            cleanup.clean(m, open_px=cfg.open_px, min_area_frac=cfg.min_area_frac, close_px=cfg.close_px) for m in raw
-        ]
-        small = cleanup.temporal(small, support_px=cfg.temporal_px)
+        if len({g.shape for g in gray}) > 1:
+            log.info("frames of %d sizes (a photo collection): people boxes only, no motion masks",
+                     len({g.shape for g in gray}))  # fmt: skip
+            small = [np.zeros(g.shape, bool) for g in gray]
+        else:
+            raw = raw_masks(
+                gray,
+                residual_px=cfg.residual_px,
+                residual_rel=cfg.residual_rel,
+                target_px=cfg.target_flow_px,
+                max_gap=cfg.max_gap,
+                focal_frac=cfg.focal_frac,
+            )
+            small = [
+                cleanup.clean(m, open_px=cfg.open_px, min_area_frac=cfg.min_area_frac, close_px=cfg.close_px)
+                for m in raw
+            ]
+            small = cleanup.temporal(small, support_px=cfg.temporal_px)
         out, n_boxes = [], 0
         for f, m in zip(frames, small, strict=True):
             h, w = f.shape[:2]

@@ -91,6 +91,7 @@ class Config(StageConfig):
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
     min_mapper_agreement: float = 0.9  #: check: share of frame pairs whose poses agree (5 deg) across the mappers
+    cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
     def __post_init__(self) -> None:
@@ -294,6 +295,14 @@ class SfmStage(Stage):
                 # A passing model whose witnesses are not unanimous, or a clip with movers: the other mapper
                 # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
                 other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
+            for retry in range(1, cfg.cross_check_retries + 1):
+                if not due or other is None or other.is_witness(th, n):
+                    break
+                # the witness mapper went wrong on this RANSAC seed (KITTI at 480 px: seed 0's incremental model
+                # AUC@30 40, seeds 1-4 100): one more run on another seed before the clip is given up
+                again = replace(params, kind=other.mapper, seed=cfg.seed + retry)
+                log.info("%s: %s witness failed %s; seed %d", clip.clip_id, other.mapper, other.failure, again.seed)
+                other = attempt(other.mapper, run_mapper(db, frames_dir, again, log_path))
             if best.failure is None and other is not None:
                 if other.is_witness(th, n):
                     best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
