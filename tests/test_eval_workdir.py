@@ -4,6 +4,7 @@ on a real run (ingest → matches → sfm) of a synthetic clip plus a clip that 
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from runner_helpers import write_list
@@ -33,3 +34,9 @@ def test_workdir_eval_reports_yield_and_camera_accuracy(tmp_path, capsys):
     assert main(["-q", "eval", "--workdir", str(wd), "--gt", str(tmp_path / "s" / "gt")]) == 0
     out = capsys.readouterr().out
     assert "yield: 1 of 2 clips accepted; stopped at ingest: 1" in out and "MediaNotFound" in out
+    # ingest's artifacts deleted by hand: the clip is still reported (and scored against the GT's frames)
+    ingest_dir = next((wd / "clips").glob("*/ingest-*"))
+    shutil.rmtree(ingest_dir)
+    assert main(["-q", "eval", "--workdir", str(wd), "--gt", str(tmp_path / "s" / "gt"), "--json"]) == 0
+    again = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(again) == 2 and sum(r["accepted"] for r in again) == 1

@@ -76,9 +76,12 @@ def clip_outcomes(workdir: str | Path) -> list[ClipOutcome]:
                 prediction = workdir / row["artifact_dir"] / "scene"
                 break
         universe = None
+        frames_json = workdir / (ingest["artifact_dir"] or "") / "frames.json"
         if ingest["status"] == "ok" and ingest["artifact_dir"]:
-            frames = json.loads((workdir / ingest["artifact_dir"] / "frames.json").read_text())
-            universe = [f["source"] for f in frames]
+            if frames_json.is_file():
+                universe = [f["source"] for f in json.loads(frames_json.read_text())]
+            else:  # artifacts deleted by hand: the clip is reported, not scored against its sampled frames
+                log.warning("%s: %s is missing; frames the pipeline dropped are not counted", clip_id, frames_json)
         out.append(ClipOutcome(clip_id, ingest["source"], accepted, stage, reason, prediction, universe))
     return out
 
