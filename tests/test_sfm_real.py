@@ -251,7 +251,7 @@ def synth(tmp_path_factory):
 def test_synthetic_photo_collection_of_three_sizes_is_accurate(synth, tmp_path):
     """12 rendered views of the static-orbit room as an unordered folder of photos of three sizes (two image
     sizes and a crop): one camera per photo, every one registered, poses and per-photo focal lengths right
-    (measured: AUC@3 98.5, 12 of 12 registered)."""
+    (measured: AUC@3 98.5, 12 of 12 registered). The feed-forward slot takes one camera per photo too."""
     from annotate.evaluation import evaluate_scene
     from annotate.synth.writer import synth_clip
     from stages.common.layout import read_scene
@@ -267,6 +267,15 @@ def test_synthetic_photo_collection_of_three_sizes_is_accurate(synth, tmp_path):
     k_gt = {s: k for s, k in zip(gt.sources, gt.intrinsics, strict=True)}
     rel = [abs(k[0, 0] / k_gt[s][0, 0] - 1) for s, k in zip(pred.sources, pred.intrinsics, strict=True)]
     assert max(rel) < 0.03
+
+    # the initialiser slot with one camera per photo: GT poses and intrinsics given, points triangulated
+    ref = {"initialiser": "reference", "init": "feed-forward", "intrinsics": "reference"}
+    (row,) = run_case(tmp_path / "ff", photos, {"sfm": {**ref, "reference_root": str(tmp_path / "c" / "gt")}})["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["n_cameras"] == 12 and row["init"] == "feed-forward:reference"
+    pred = read_scene(tmp_path / "ff" / row["artifact_dir"] / "scene", load_images=False)
+    np.testing.assert_allclose(pred.intrinsics, [k_gt[s] for s in pred.sources], atol=1e-6)
+    assert evaluate_scene(pred, gt, universe=list(gt.sources)).auc3 >= 99.0
 
 
 @pytest.mark.slow
