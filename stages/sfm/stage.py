@@ -125,6 +125,15 @@ MAPPER_CHECKS = (
 )
 
 
+#: What a user can do about a rejection, appended to its reason.
+_HINTS = {
+    "focal_sensitivity": (
+        " (the frames do not determine the focal length, as under straight-ahead motion: give the clip's"
+        " calibration, e.g. <video>.intrinsics.json beside it)"
+    ),
+}
+
+
 def clip_cameras(
     sizes: list[tuple[int, int]], per_frame: bool, known_k: list[np.ndarray | None] | None, cfg: Config
 ) -> list[pycolmap.Camera]:
@@ -358,7 +367,10 @@ class SfmStage(Stage):
         if best.failure is not None:
             name, value = best.failure
             return StageResult.rejected(
-                f"check {name} failed: {value:.4g}", failed_check=name, failed_value=value, **columns
+                f"check {name} failed: {value:.4g}{_HINTS.get(name, '')}",
+                failed_check=name,
+                failed_value=value,
+                **columns,
             )
         return StageResult(columns=columns)
 

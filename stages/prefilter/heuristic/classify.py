@@ -54,8 +54,11 @@ def classify(
     screen = flat >= cfg.screen_min_flat and palette <= cfg.screen_max_palette
 
     par = parallax.parallax_scores(gray, span=cfg.parallax_span, anchors=cfg.parallax_anchors)
-    if par.n_pairs == 0 and source_kind != "video":
-        # a photo collection: nothing to track from frame to frame; match the photos, each at its own size
+    collection = len({f.shape for f in own_size}) > 1
+    if source_kind != "video" and (collection or par.n_pairs == 0):
+        # photos of several sizes (a collection), or a folder KLT cannot follow: nothing to track from frame
+        # to frame (KLT through photos resized to one size can "follow" a few points on sky or a wall); match
+        # the photos instead, each at its own size
         par = parallax.matched_parallax_scores(
             [to_gray(f, cfg.work_side) for f in own_size], anchors=cfg.parallax_anchors
         )

@@ -69,22 +69,34 @@ def score_margin(scores: np.ndarray, cuts: list[int], min_score: float) -> float
     return float(rest.max() / min_score) if len(rest) else 0.0
 
 
-def sift_matches(
-    a: np.ndarray, b: np.ndarray, n_features: int = 1000, ratio: float = 0.8
+def sift_features(gray: np.ndarray, n_features: int = 1000) -> tuple[np.ndarray, np.ndarray | None]:
+    """SIFT keypoints (K, 2) float32 pixel positions and (K, 128) descriptors (None without features)."""
+    kps, desc = cv2.SIFT_create(n_features).detectAndCompute(gray, None)
+    return np.float32([k.pt for k in kps]).reshape(-1, 2), desc
+
+
+def match_features(
+    fa: tuple[np.ndarray, np.ndarray | None], fb: tuple[np.ndarray, np.ndarray | None], ratio: float = 0.8
 ) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT matches (Lowe's ratio test) between grey frames ``a`` and ``b`` (any sizes): (M, 2) float32
-    pixel positions in ``a`` and in ``b``; empty when either frame has fewer than 8 features."""
-    sift = cv2.SIFT_create(n_features)
-    ka, da = sift.detectAndCompute(a, None)
-    kb, db = sift.detectAndCompute(b, None)
+    """Matches (Lowe's ratio test) between two :func:`sift_features` results: (M, 2) float32 positions in
+    the first frame and in the second; empty when either has fewer than 8 features."""
+    (pa, da), (pb, db) = fa, fb
     empty = np.zeros((0, 2), np.float32)
-    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+    if da is None or db is None or len(pa) < 8 or len(pb) < 8:
         return empty, empty
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
     good = [m for m, *rest in pairs if rest and m.distance < ratio * rest[0].distance]
     if not good:
         return empty, empty
-    return np.float32([ka[m.queryIdx].pt for m in good]), np.float32([kb[m.trainIdx].pt for m in good])
+    return pa[[m.queryIdx for m in good]], pb[[m.trainIdx for m in good]]
+
+
+def sift_matches(
+    a: np.ndarray, b: np.ndarray, n_features: int = 1000, ratio: float = 0.8
+) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT matches (Lowe's ratio test) between grey frames ``a`` and ``b`` (any sizes): (M, 2) float32
+    pixel positions in ``a`` and in ``b``; empty when either frame has fewer than 8 features."""
+    return match_features(sift_features(a, n_features), sift_features(b, n_features), ratio)
 
 
 def shares_scene(a: np.ndarray, b: np.ndarray, *, min_inliers: int) -> tuple[bool, int]:

@@ -17,7 +17,7 @@ Clip scores are medians over anchors. Units: fraction of the image diagonal (res
 
 Photos of a collection (an image folder of unrelated shots) share no continuous motion for KLT to follow:
 when no anchor keeps its tracks, :func:`matched_parallax_scores` measures the same two scores on SIFT
-matches between consecutive frames, each at its own size.
+matches between each anchor and the best-matching of the next few frames, each at its own size.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from stages.common.usac import find_fundamental
-from stages.prefilter.heuristic.cuts import sift_matches
+from stages.prefilter.heuristic.cuts import match_features, sift_features
 
 _LK = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
 
@@ -118,17 +118,37 @@ def parallax_scores(
     return ParallaxScores(float(np.median(motions)), float(np.median(parallaxes)), len(motions))
 
 
-def matched_parallax_scores(gray: Sequence[np.ndarray], *, anchors: int, threshold_px: float = 1.0) -> ParallaxScores:
-    """:class:`ParallaxScores` from SIFT matches between up to ``anchors`` evenly spread consecutive pairs of
-    (h, w) uint8 grey frames (sizes may differ; units: the diagonal of the pair's first frame). A pair with
-    fewer than 15 matches does not count."""
+def matched_parallax_scores(
+    gray: Sequence[np.ndarray], *, anchors: int, threshold_px: float = 1.0, reach: int = 3
+) -> ParallaxScores:
+    """:class:`ParallaxScores` from SIFT matches, for up to ``anchors`` evenly spread anchor frames of (h, w)
+    uint8 grey frames (sizes may differ; units: the diagonal of the anchor frame). Each anchor is paired with
+    whichever of the next ``reach`` frames it matches best (photos of a collection need not overlap with the
+    next one); an anchor with fewer than 15 matches that a fundamental matrix explains does not count."""
     n = len(gray)
     if n < 2:
         return ParallaxScores(0.0, 0.0, 0)
     starts = sorted({round(i * (n - 2) / max(anchors - 1, 1)) for i in range(anchors)}) if n > 2 else [0]
+    feats: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+
+    def features(k: int) -> tuple[np.ndarray, np.ndarray | None]:
+        if k not in feats:
+            feats[k] = sift_features(gray[k])
+        return feats[k]
+
+    def verified(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """The fundamental-matrix inliers among the matches of frames a and b (photos that share no scene
+        have a few chance matches and no F)."""
+        p0, p1 = match_features(features(a), features(b))
+        if len(p0) < 15:
+            return p0[:0], p1[:0]
+        F, inl = find_fundamental(p0, p1, threshold_px)
+        keep = inl.ravel() == 1 if F is not None and inl is not None else np.zeros(len(p0), bool)
+        return p0[keep], p1[keep]
+
     motions, parallaxes = [], []
     for s in starts:
-        p0, p1 = sift_matches(gray[s], gray[s + 1])
+        p0, p1 = max((verified(s, t) for t in range(s + 1, min(s + 1 + reach, n))), key=lambda c: len(c[0]))
         if len(p0) < 15:
             continue
         h, w = gray[s].shape[:2]
