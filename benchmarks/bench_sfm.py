@@ -12,7 +12,8 @@ Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered
 ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
 Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
-Clip names: synthetic presets (rendered into a temp dir) or shared-data cases.
+Clip names: synthetic presets (rendered into a temp dir) or shared-data cases; the Sacre-Coeur photo collection
+(no GT: registered share only, AUC printed as nan) runs with one camera per photo in every column.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ REAL = {
     "instant_ngp_fox": ("images", {}),
 }
 SYNTH = ("static-orbit", "static-forward", "static-wide", "dynamic-people")
+#: photo collections without GT (photos of several sizes: one camera per photo everywhere); scored by the
+#: registered share only. The telephoto photos fail the paper's 30 deg FoV bound, so it is lowered.
+COLLECTIONS = {"multiview_sacre_coeur_hloc": ("mapping", {"sfm": {"min_fov_deg": 15.0}})}
 
 
 def shared_data() -> Path:
@@ -59,8 +63,12 @@ def run_stages(workdir: Path, source: Path, stages: str, configs: dict) -> dict:
 
 
 def score_rec(rec, frames: list[dict], gt) -> tuple[float, float, float]:
-    """AUC@3, AUC@30, registered fraction of a pycolmap reconstruction (None = nothing)."""
+    """AUC@3, AUC@30, registered fraction of a pycolmap reconstruction (None = nothing); without ``gt``,
+    AUCs are NaN."""
     from annotate.evaluation import evaluate_scene
+
+    if gt is None:
+        return float("nan"), float("nan"), (rec.num_reg_images() / len(frames) if rec is not None else 0.0)
     from stages.common.layout import Scene
 
     by_name = {f["name"]: f["source"] for f in frames}
@@ -94,9 +102,12 @@ def _colmap_params(k) -> str:
     return ",".join(str(float(v)) for v in (k[0][0], k[1][1], k[0][2] + 0.5, k[1][2] + 0.5))
 
 
-def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> dict[str, tuple[float, object]]:
+def pycolmap_baseline(
+    frames_dir: Path, ordered: bool, tmp: Path, k=None, per_image: bool = False
+) -> dict[str, tuple[float, object]]:
     """``k``: the input's calibration (our convention) when it came with one: a user would give it to
-    pycolmap too (PINHOLE, held fixed in bundle adjustment)."""
+    pycolmap too (PINHOLE, held fixed in bundle adjustment). ``per_image``: one camera per image (a photo
+    collection)."""
     import pycolmap
 
     db = tmp / "pyc.db"
@@ -107,7 +118,7 @@ def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> dic
     pycolmap.extract_features(
         db,
         frames_dir,
-        camera_mode=pycolmap.CameraMode.SINGLE,
+        camera_mode=pycolmap.CameraMode.PER_IMAGE if per_image else pycolmap.CameraMode.SINGLE,
         reader_options=reader,
         extraction_options=pycolmap.FeatureExtractionOptions(),
     )
@@ -134,7 +145,9 @@ def pycolmap_baseline(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> dic
     return out
 
 
-def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> tuple[float, object] | None:
+def colmap_cli(
+    frames_dir: Path, ordered: bool, tmp: Path, k=None, per_image: bool = False
+) -> tuple[float, object] | None:
     import pycolmap
 
     exe = shutil.which("colmap")
@@ -151,7 +164,7 @@ def colmap_cli(frames_dir: Path, ordered: bool, tmp: Path, k=None) -> tuple[floa
             "--image_path",
             str(frames_dir),
             "--ImageReader.single_camera",
-            "1",
+            "0" if per_image else "1",
             "--SiftExtraction.use_gpu",
             "0",
             *(["--ImageReader.camera_model", "PINHOLE", "--ImageReader.camera_params", _colmap_params(k)] if k else []),
@@ -199,7 +212,10 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
     sfm = rows["sfm"]
     res = {"clip": name, "frames": len(frames)}
     secs = rows["matches"]["seconds"] + sfm["seconds"]
-    if sfm["artifact_dir"] and (w / sfm["artifact_dir"] / "scene").exists():
+    if gt is None:
+        a3 = a30 = float("nan")
+        reg = (sfm["n_registered"] or 0) / len(frames)
+    elif sfm["artifact_dir"] and (w / sfm["artifact_dir"] / "scene").exists():
         from annotate.evaluation import evaluate_scene
 
         m = evaluate_scene(
@@ -225,10 +241,11 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
         # the input's calibration (KITTI's calib.txt) goes to the baselines too
         k = frames[0].get("intrinsics") if sfm["intrinsics_source"] == "input" else None
         res["baselines_calibrated"] = k is not None
-        for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base, k).items():
+        per_image = len({(f["width"], f["height"]) for f in frames}) > 1
+        for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base, k, per_image).items():
             a3, a30, reg = score_rec(rec, frames, gt)
             res[f"pycolmap_{kind}"] = {"seconds": s, "auc3": a3, "auc30": a30, "registered": reg}
-        cli = colmap_cli(frames_dir, ordered, base, k)
+        cli = colmap_cli(frames_dir, ordered, base, k, per_image)
         if cli is None:
             res["colmap_cli"] = "skipped: `colmap` not on PATH (apt-get install -y colmap)"
         else:
@@ -261,7 +278,7 @@ def scaling(tmp: Path) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--clips", default=",".join((*SYNTH, *REAL)))
+    ap.add_argument("--clips", default=",".join((*SYNTH, *REAL, *COLLECTIONS)))
     ap.add_argument("--scaling", action="store_true")
     ap.add_argument("--skip-baselines", action="store_true")
     ap.add_argument("--json", action="store_true")
@@ -286,7 +303,10 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(t) if args.keep is None else args.keep
         tmp.mkdir(parents=True, exist_ok=True)
         for name in [c for c in args.clips.split(",") if c]:
-            if name in REAL:
+            if name in COLLECTIONS:
+                folder, cfg = COLLECTIONS[name]
+                src, gt = shared_data() / name / folder, None
+            elif name in REAL:
                 folder, cfg = REAL[name]
                 src, gt = (
                     shared_data() / name / folder,
