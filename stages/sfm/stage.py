@@ -129,7 +129,7 @@ MAPPER_CHECKS = (
 _HINTS = {
     "focal_sensitivity": (
         " (the frames do not determine the focal length, as under straight-ahead motion: give the clip's"
-        " calibration, e.g. <video>.intrinsics.json beside it)"
+        " calibration, <video>.intrinsics.json beside a video or intrinsics.json in a folder)"
     ),
 }
 
