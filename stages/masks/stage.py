@@ -131,9 +131,9 @@ class MasksStage(Stage):
 
         cfg = self.config
         gray = [to_gray(f, cfg.work_side) for f in frames]
-        if len({g.shape for g in gray}) > 1:
-            log.info("frames of %d sizes (a photo collection): people boxes only, no motion masks",
-                     len({g.shape for g in gray}))  # fmt: skip
+        n_sizes = len({g.shape for g in gray})
+        if n_sizes > 1:
+            log.info("frames of %d sizes (a photo collection): people boxes only, no motion masks", n_sizes)
             small = [np.zeros(g.shape, bool) for g in gray]
         else:
             raw = raw_masks(

@@ -212,10 +212,10 @@ class MatchesStage(Stage):
             out = BackendOutput("sift", [f.keypoints for f in feats], sift.match_pairs(feats, pairs, cfg.sift_ratio))
             out.seconds = time.perf_counter() - t + t_feat
             outputs.append(out)
-        one_size = len({im.shape for im in rgbs}) == 1  # KLT follows points from frame to frame of one size
-        if "klt" in cfg.backends and ordered and not one_size:
+        if "klt" in cfg.backends and ordered and len({im.shape for im in rgbs}) > 1:
+            # KLT follows points from frame to frame of one size
             log.info("%s: frames differ in size; no KLT tracks", clip.clip_id)
-        if "klt" in cfg.backends and ordered and one_size:
+        elif "klt" in cfg.backends and ordered:
             t = time.perf_counter()
             params = klt.KltParams(
                 cfg.klt_max_corners,

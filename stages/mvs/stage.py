@@ -182,11 +182,11 @@ class MVSStage(Stage):
         scene = read_scene(sfm_dir / "scene", load_depths=False)
         if not scene.images:
             raise MVSInputError(f"{sfm_dir / 'scene'} has no images")
-        if len({im.shape for im in scene.images}) != 1:
+        sizes = {im.shape for im in scene.images}
+        if len(sizes) != 1:
             # a photo collection with one camera per frame: the PatchMatch sweeps stack source views of one size
             return StageResult.rejected(
-                f"frames differ in size ({len({im.shape for im in scene.images})} sizes); "
-                "dense stereo here needs frames of one size",
+                f"frames differ in size ({len(sizes)} sizes); dense stereo here needs frames of one size",
                 n_frames=len(scene),
             )
         h, w = scene.images[0].shape[:2]

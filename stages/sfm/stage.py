@@ -204,8 +204,9 @@ class SfmStage(Stage):
         ingest_dir = ctx.upstream_dir("ingest")
         frames = json.loads((ingest_dir / "frames.json").read_text())
         n = len(data.frames)
-        size_of = {f["name"]: (f.get("width"), f.get("height")) for f in frames}
-        frame_sizes = [size_of.get(name, (data.width, data.height)) for name in data.frames]
+        by_name = {f["name"]: f for f in frames}
+        entries = [by_name.get(name, {}) for name in data.frames]  # ingest's entries, in the matches' order
+        frame_sizes = [(e.get("width", data.width), e.get("height", data.height)) for e in entries]
         sizes = sorted(set(frame_sizes))
         per_frame = cfg.cameras == "per-frame" or (cfg.cameras == "auto" and len(sizes) > 1)
         if len(sizes) > 1 and not per_frame:  # sfm.cameras = "shared": one camera cannot fit frames of two sizes
@@ -245,8 +246,7 @@ class SfmStage(Stage):
                 "reference",
             )
         elif cfg.intrinsics == "auto":
-            entry = {f["name"]: f for f in frames}
-            given = [entry.get(name, {}).get("intrinsics") for name in data.frames]
+            given = [e.get("intrinsics") for e in entries]
             if all(k is not None for k in given):
                 known_k, source = [np.asarray(k, dtype=np.float64) for k in given], "input"
         focal_estimated = known_k is None
