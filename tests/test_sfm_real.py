@@ -143,13 +143,23 @@ def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(sh
 
 def _pycolmap_collection(images: Path, tmp: Path):
     """pycolmap's own pipeline on a photo collection at full resolution: SIFT with one camera per image,
-    exhaustive matching, incremental mapping; the largest model."""
+    exhaustive matching, incremental mapping; the largest model. Single-threaded and seeded throughout
+    (COLMAP's geometric verification seeds from the clock by default), so the reference is the same every
+    run: unseeded runs registered all 10 photos in eight runs and fewer in one."""
     import pycolmap
 
     tmp.mkdir()
     pycolmap.set_random_seed(0)
-    pycolmap.extract_features(tmp / "db.db", images, camera_mode=pycolmap.CameraMode.PER_IMAGE)
-    pycolmap.match_exhaustive(tmp / "db.db")
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = 1
+    pycolmap.extract_features(
+        tmp / "db.db", images, camera_mode=pycolmap.CameraMode.PER_IMAGE, extraction_options=extraction
+    )
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = 1
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = 0
+    pycolmap.match_exhaustive(tmp / "db.db", matching_options=matching, verification_options=verification)
     opts = pycolmap.IncrementalPipelineOptions()
     opts.random_seed, opts.num_threads = 0, 1
     models = pycolmap.incremental_mapping(tmp / "db.db", images, tmp, opts)
@@ -160,8 +170,8 @@ def _pycolmap_collection(images: Path, tmp: Path):
 def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(shared_data, tmp_path):
     """Ten tourist photos of one landmark, of eight sizes, from different cameras (no ground truth). With one
     camera per photo every one registers at 640 px, and the model agrees with pycolmap's own full-resolution
-    reconstruction (measured over eight pycolmap runs: relative rotations within 0.26-0.39 deg, focal lengths
-    within 1.1 % at the median and 3.9 % at worst).
+    reconstruction (measured against the seeded reference: relative rotations within 0.41 deg, focal lengths
+    within 1.3 %; unseeded pycolmap runs moved by up to 5 % among themselves).
 
     Two of the photos are telephoto shots (a 20 deg field of view): the paper's [30, 120] deg check rejects the
     collection by default, so this run allows 15 deg; the default run must name that check. One shared camera
