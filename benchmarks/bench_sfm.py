@@ -190,8 +190,10 @@ def colmap_cli(
         ],
     ]
     t = time.perf_counter()
+    from stages.common.colmap_logs import child_env
+
     for c in cmds:  # a mapper that finds no model exits non-zero: that is a result (nothing registered)
-        done = subprocess.run(c, check=False, capture_output=True, env={**os.environ, "QT_QPA_PLATFORM": "offscreen"})
+        done = subprocess.run(c, check=False, capture_output=True, env={**child_env(), "QT_QPA_PLATFORM": "offscreen"})
         if done.returncode != 0:
             break
     secs = time.perf_counter() - t
@@ -285,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="work in this directory and keep it (default: a temp dir)")
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=JSON", help="override one of our settings")
     args = ap.parse_args(argv)
+    from stages.common.colmap_logs import route_colmap_logs
+
+    route_colmap_logs()  # the pycolmap baselines log here: errors only, no glog files under /tmp
     overrides: dict[str, dict] = {}
     for item in args.set:
         key, _, value = item.partition("=")

@@ -8,7 +8,15 @@ from pathlib import Path
 
 import pytest
 
+from stages.common.colmap_logs import route_colmap_logs
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _colmap_logs_to_stderr() -> None:
+    """Tests call pycolmap directly too: no glog files under /tmp from them either."""
+    route_colmap_logs()
 
 
 def shared_data_dir() -> Path:

@@ -35,6 +35,7 @@ from typing import Any, Literal
 
 from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.common.colmap_logs import route_colmap_logs
 from stages.common.layout import write_scene
 from stages.export.assemble import Assembled, assemble
 from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
@@ -95,6 +96,7 @@ class ExportStage(Stage):
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
+        route_colmap_logs()
         ext = cfg.image_format
         got = assemble(ctx, ext)  # ExportInputError (a StageError) when upstream scenes are unusable
         scene = got.scene

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from stages.base import StageError
+from stages.common.colmap_logs import child_env
 from stages.common.layout import Scene
 
 log = logging.getLogger(__name__)
@@ -114,7 +115,9 @@ def run_colmap(scene: Scene, sparse_dir: Path, images_dir: Path, work: Path, opt
     args += [str(opts.max_image_size)]
     with open(work / "colmap.log", "w") as logf:
         try:
-            proc = subprocess.run(args, stdout=logf, stderr=subprocess.STDOUT, timeout=opts.timeout_s, check=False)
+            proc = subprocess.run(
+                args, stdout=logf, stderr=subprocess.STDOUT, env=child_env(), timeout=opts.timeout_s, check=False
+            )
         except subprocess.TimeoutExpired as exc:
             raise ColmapRunError(f"COLMAP PatchMatch stereo ran past {opts.timeout_s} s") from exc
     if proc.returncode != 0:

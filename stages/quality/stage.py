@@ -23,6 +23,7 @@ import numpy as np
 from classifiers.features import FEATURE_SCHEMA, compute_features
 from manifests.schemas.quality import QUALITY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.common.colmap_logs import route_colmap_logs
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
 from stages.registry import register
 
@@ -106,6 +107,7 @@ class QualityStage(Stage):
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
         self.setup()
+        route_colmap_logs()
         stage, scene_path, scene = load_scene(ctx.upstream_dirs)
         sparse = None
         if "sfm" in ctx.upstream_dirs:

@@ -20,10 +20,10 @@ from typing import Literal
 import numpy as np
 import pycolmap
 
+from stages.common.colmap_logs import colmap_log
 from stages.common.cv_rng import seed_for_pair
 from stages.common.usac import find_homography
 from stages.matches.io import MatchesData
-from stages.sfm.mapper import colmap_log
 
 _BAD_CONFIGS = (pycolmap.TwoViewGeometryConfiguration.UNDEFINED, pycolmap.TwoViewGeometryConfiguration.DEGENERATE)
 

@@ -4,18 +4,15 @@ COLMAP's glog output goes to a file in the clip's artifact directory (``colmap.l
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import sys
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pycolmap
 
 from stages.base import StageError
+from stages.common.colmap_logs import colmap_log
 
 log = logging.getLogger(__name__)
 
@@ -48,21 +45,6 @@ class MapperParams:
     init_max_forward_motion: float = 1.0
     global_ba_growth: float = 1.4
     ba_skip_redundant_points: bool = True
-
-
-@contextlib.contextmanager
-def colmap_log(path: Path) -> Iterator[None]:
-    """Redirect the process's stderr (where glog writes) into ``path`` while COLMAP runs."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with open(path, "ab") as f:
-        os.dup2(f.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
 
 
 def incremental_options(p: MapperParams) -> pycolmap.IncrementalPipelineOptions:

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from stages.common.colmap_logs import colmap_log
 from stages.sfm.init import Initialisation
-from stages.sfm.mapper import MapperError, MapperParams, colmap_log, incremental_options
+from stages.sfm.mapper import MapperError, MapperParams, incremental_options
 
 
 def reconstruct_from_poses(

@@ -24,6 +24,7 @@ import pycolmap
 
 from manifests.schemas.sfm import SFM
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.common.colmap_logs import colmap_log
 from stages.common.movers import has_movers
 from stages.matches.io import read_matches
 from stages.registry import register
@@ -31,7 +32,7 @@ from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
-from stages.sfm.mapper import MapperParams, colmap_log, run_mapper
+from stages.sfm.mapper import MapperParams, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
 
