@@ -101,6 +101,18 @@ def test_photos_klt_cannot_follow_are_matched_not_read_as_a_still_camera(shared_
     assert m.motion > 5 * Config().stationary_max_motion
 
 
+def test_photos_nothing_matches_are_rejected_as_unmeasurable_not_as_a_still_camera(shared_data, tmp_path):
+    """LightGlue's two Sacre-Coeur photos (a wide viewpoint change, two sizes): neither KLT nor SIFT at the
+    pre-filter's resolution finds a verified pair, so the motion is unknown, and the reason says so."""
+    folder = tmp_path / "pair"
+    folder.mkdir()
+    for name in ("sacre_coeur1.jpg", "sacre_coeur2.jpg"):
+        (folder / name).symlink_to(shared_data / "image_pairs_lightglue_assets" / name)
+    (row,) = run_prefilter(tmp_path / "w", [folder]).values()
+    assert row["classification"] == "REJECT_SOFT" and row["parallax_pairs"] == 0
+    assert "unmeasurable" in row["verdict_reason"] and "stationary" not in row["verdict_reason"]
+
+
 @pytest.mark.slow
 def test_shared_cases_get_their_expected_verdicts(shared_data, tmp_path):
     paths = {k: (shared_data / v).resolve() for k, v in SHARED.items()}

@@ -117,6 +117,47 @@ def test_one_camera_per_frame_is_written_and_each_is_estimated(tmp_path):
     )
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.5])
+def test_two_frames_get_their_relative_pose_and_every_two_view_track(tmp_path, noise):
+    """Two frames, which COLMAP's mappers keep no model of: the essential matrix gives the second camera, and
+    triangulation keeps the two-view tracks COLMAP leaves out by default (with two frames, all of them)."""
+    from stages.sfm.posed import reconstruct_from_poses
+    from stages.sfm.two_view import two_view_initialisation
+
+    gt, gt_ids, data = _synthetic(n_frames=2, n_points=300, noise_px=noise)
+    camera = gt.cameras[gt.images[gt_ids[0]].camera_id]
+    init = two_view_initialisation(data, [camera])
+    g = relative_pose(checks.cam_from_world(gt.images[gt_ids[0]]), checks.cam_from_world(gt.images[gt_ids[1]]))
+    # RANSAC's pose, before any refinement: a starting point for bundle adjustment
+    assert float(rotation_angle_deg(init.cam_from_worlds[1][:, :3] @ g[:, :3].T)) < 0.05 + 1.0 * noise
+    t, t_gt = init.cam_from_worlds[1][:, 3], g[:, 3] / np.linalg.norm(g[:, 3])
+    assert np.degrees(np.arccos(np.clip(t @ t_gt, -1, 1))) < 0.2 + 2.0 * noise
+    assert np.linalg.norm(t) == pytest.approx(1.0)
+    db = tmp_path / "db.db"
+    ids = build_database(db, data, camera)
+    params = MapperParams(refine_intrinsics=False)
+    rec = reconstruct_from_poses(init, [camera], data.frames, ids, db, tmp_path, params, True, tmp_path / "log")
+    assert rec.num_reg_images() == 2
+    assert rec.num_points3D() >= 0.9 * len(data.matches[(0, 1)])
+    assert rec.compute_mean_reprojection_error() < 0.05 + 1.5 * noise
+    # two views of 300 points at 0.5 px: 0.15 deg measured (eight views, the test above: 0.2 deg allowed)
+    assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < 0.05 + 0.4 * noise
+
+
+def test_two_frames_without_enough_matches_get_no_pose():
+    from stages.sfm.two_view import two_view_initialisation
+
+    gt, gt_ids, data = _synthetic(n_frames=2, n_points=300)
+    few = MatchesData(
+        *[getattr(data, f) for f in ("frames", "sources", "width", "height", "keypoints")],
+        {(0, 1): data.matches[(0, 1)][:10]},
+        data.two_view,
+        True,
+    )
+    with pytest.raises(InitialiserError, match="10 verified matches"):
+        two_view_initialisation(few, [gt.cameras[gt.images[gt_ids[0]].camera_id]])
+
+
 def test_clip_fov_is_that_of_the_camera_farthest_out_of_range():
     wide = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[100.0, 320, 240])  # 145 deg
     tele = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[2000.0, 320, 240])  # 18 deg

@@ -436,3 +436,55 @@ def test_shuffled_repetitive_clip_is_not_accepted_with_wrong_poses(synth, tmp_pa
         assert m.auc30 >= 90
     else:
         assert row["failed_check"] is not None or row["status"] == "rejected"
+
+
+def _stereo_pair(shared_data: Path, tmp: Path, calibrated: bool) -> Path:
+    """The Middlebury motorcycle pair as a user would give it: a folder of its two images (links to the
+    shared files), with the case's calibration as ``intrinsics.json`` when ``calibrated``."""
+    case = shared_data / "middlebury2014_motorcycle_stereo"
+    folder = tmp / "motorcycle"
+    folder.mkdir()
+    for image in sorted((case / "images").glob("*.png")):
+        (folder / image.name).symlink_to(image)
+    if calibrated:
+        c = json.loads((case / "gt" / "calib.json").read_text())
+        keys = ("fx", "fy", "cx", "cy", "width", "height")
+        (folder / "intrinsics.json").write_text(json.dumps({k: c[k] for k in keys}))
+    return folder
+
+
+@pytest.mark.slow
+def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(shared_data, tmp_path):
+    """Two frames: COLMAP's mappers keep no model of them; the two-view path does (essential matrix with
+    the given K, triangulation, bundle adjustment), and the whole pipeline exports depth on it. Measured:
+    AUC@3 100.0, 441 points at 0.10 px; δ<1.25 99.5 %, AbsRel 0.037 over 28.0 % of the pixels (96.5 %,
+    0.049, 45.5 % before mvs.max_cost_one_source)."""
+    from annotate.evaluation import evaluate_scene
+    from annotate.gt import read_gt
+    from stages.common.layout import read_scene
+
+    stages = "ingest,matches,sfm,mvs,consistency"
+    rows = run_case(tmp_path / "w", _stereo_pair(shared_data, tmp_path, calibrated=True), {}, stages)
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", (row["reason"], row["error"])
+    assert row["mapper"] == "two-view" and row["intrinsics_source"] == "input"
+    assert row["n_registered"] == 2 and row["n_points"] > 200 and row["mean_reprojection_error"] < 0.5
+    gt = read_gt(shared_data / "middlebury2014_motorcycle_stereo")  # with its depth
+    m = score(tmp_path / "w", row, gt)
+    assert m.auc3 >= 95.0
+    (cons,) = rows["consistency"]
+    assert cons["status"] == "ok", cons["reason"]
+    pred = read_scene(tmp_path / "w" / cons["artifact_dir"] / "scene", load_images=False)
+    frames = json.loads(next((tmp_path / "w" / "clips").glob("*/ingest-*/frames.json")).read_text())
+    d = evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
+    assert d.delta125 >= 99.0 and d.absrel <= 0.05 and d.valid_fraction >= 0.2
+
+
+@pytest.mark.slow
+def test_uncalibrated_stereo_pair_is_rejected_for_its_focal_length(shared_data, tmp_path):
+    """A rectified pair's fundamental matrix does not depend on the focal length at all: without the
+    calibration the clip must be rejected, not exported with a guessed focal (measured: 742 px for 859)."""
+    rows = run_case(tmp_path / "w", _stereo_pair(shared_data, tmp_path, calibrated=False), {})
+    (row,) = rows["sfm"]
+    assert row["mapper"] == "two-view" and row["intrinsics_source"] == "estimated"
+    assert row["status"] == "rejected" and row["failed_check"] == "focal_sensitivity", row["reason"]

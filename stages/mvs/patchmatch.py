@@ -54,6 +54,11 @@ class PatchMatchOptions:
     #: passes (measured on static-orbit: 0.6 % of pixels take one there, for 1/7 of the sweep's cost)
     top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
+    max_cost_one_source: float = 0.08  #: the same for a frame with a single source view (a stereo pair): one
+    #: view's cost is weaker evidence than the best k of several. Consistency output, 0.3 -> 0.08: Middlebury
+    #: motorcycle through the whole pipeline delta<1.25 96.5 -> 99.5 % (valid 46 -> 28 %), with its GT
+    #: cameras 99.41 -> 99.95 % (69 -> 37 %); three calibrated static-orbit pairs 96.6-99.6 -> 99.3-99.99 %
+    #: (38-50 -> 21-25 %)
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
     seed: int = 0  #: random seed (results are deterministic per device)
@@ -246,11 +251,15 @@ def run_patchmatch(
             prev = fr.size
         depths[i], normals[i], costs[i] = depth, normal, cost
         log.debug("frame %d photometric: median cost %.3f", i, float(cost.median()))
+    limits = torch.tensor(
+        [[opts.max_cost if len(s) > 1 else min(opts.max_cost, opts.max_cost_one_source)] for s in sources],
+        device=device,
+    )
     for p in range(opts.geom_passes):
         src_depths = depths.clone()
         if masks is not None:
             src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
-        src_depths[costs > opts.max_cost] = 0
+        src_depths[costs > limits] = 0
         for i in range(n):
             if not sources[i]:
                 continue
@@ -263,7 +272,7 @@ def run_patchmatch(
             cost = fr.full_cost(depth, normal)
             fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
             depths[i], normals[i], costs[i] = depth, normal, cost
-    bad = costs > opts.max_cost
+    bad = costs > limits
     if masks is not None:
         bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
     rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)

@@ -64,6 +64,7 @@ class Config(StageConfig):
     sigma_spatial: float = 4.0  #: bilateral spatial sigma, pixels
     top_k: int = 2  #: per-pixel views averaged in the cost (the best k)
     max_cost: float = 0.3  #: pixels whose final cost exceeds this get no depth (cost = 1 - NCC + geometric term)
+    max_cost_one_source: float = 0.08  #: the same for frames with one source view (a stereo pair; patchmatch)
     depth_min: float = 0.0  #: z-depth search range, scene units (0 = from sparse points / cameras)
     depth_max: float = 0.0  #: (0 = from sparse points / cameras)
     min_triangulation_angle: float = 0.5  #: cameras-only depth range: farthest depth, degrees
@@ -78,8 +79,8 @@ class Config(StageConfig):
     def __post_init__(self) -> None:
         if self.num_sources < 1 or self.levels < 1 or self.top_k < 1 or self.window_step < 1:
             raise ValueError("mvs: num_sources, levels, top_k and window_step must be >= 1")
-        if self.window_radius < 1 or self.max_cost <= 0:
-            raise ValueError("mvs: window_radius must be >= 1 and max_cost > 0")
+        if self.window_radius < 1 or self.max_cost <= 0 or self.max_cost_one_source <= 0:
+            raise ValueError("mvs: window_radius must be >= 1, max_cost and max_cost_one_source > 0")
         if self.depth_min < 0 or self.depth_max < 0 or (self.depth_max and self.depth_max <= self.depth_min):
             raise ValueError("mvs: need 0 <= depth_min < depth_max (or both 0 for automatic)")
 
@@ -105,6 +106,7 @@ class Config(StageConfig):
             fine_random_planes=self.fine_random_planes,
             top_k=self.top_k,
             max_cost=self.max_cost,
+            max_cost_one_source=self.max_cost_one_source,
             seed=self.seed,
             compile=self.compile,
             device=device,
@@ -169,7 +171,7 @@ def _write_dense(d: Path, names: list[str], normals: np.ndarray, costs: np.ndarr
 @register
 class MVSStage(Stage):
     name = "mvs"
-    version = 2
+    version = 3
     requires = ("sfm",)
     optional = ("masks",)
     Config = Config

@@ -49,6 +49,8 @@ def reconstruct_from_poses(
         rec.add_frame(frame)
         rec.add_image(pycolmap.Image(name=names[q], camera_id=cam_id, image_id=iid, frame_id=iid))
     opts = incremental_options(params)
+    # COLMAP leaves out tracks seen by two images only; with two frames that is every track
+    opts.triangulation.ignore_two_view_tracks = int(np.count_nonzero(init.known)) > 2
     with tempfile.TemporaryDirectory(prefix="sfm-posed-") as tmp, colmap_log(log_path):
         try:
             rec = pycolmap.triangulate_points(rec, str(db), str(image_dir), tmp, True, opts, False)

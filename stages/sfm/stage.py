@@ -1,7 +1,8 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
 global mapper with one shared camera per clip (one per frame for a photo collection whose frames differ in
 size), optional initialisation from an initialiser (reference scene;
-a feed-forward network later), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
+a feed-forward network later), two-frame clips (a stereo pair) from their essential matrix instead
+(:mod:`stages.sfm.two_view`; COLMAP's mappers keep no two-frame model), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
 checks, and the registered frames exported as a unified-layout scene.
 
 Artifacts: ``database.db``, ``sparse/`` (COLMAP binary model), ``colmap.log``, ``scene/`` (undistorted images,
@@ -35,6 +36,7 @@ from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
 from stages.sfm.mapper import MapperParams, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
+from stages.sfm.two_view import two_view_initialisation
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +131,8 @@ MAPPER_CHECKS = (
 #: What a user can do about a rejection, appended to its reason.
 _HINTS = {
     "focal_sensitivity": (
-        " (the frames do not determine the focal length, as under straight-ahead motion: give the clip's"
+        " (the frames do not determine the focal length, as under straight-ahead motion or in a stereo pair:"
+        " give the clip's"
         " calibration, <video>.intrinsics.json beside a video or intrinsics.json in a folder)"
     ),
 }
@@ -190,7 +193,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 10
+    version = 11
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -283,7 +286,22 @@ class SfmStage(Stage):
             return self._attempt(mapper, models, n, image_ids, data, focal_estimated, log_path, init)
 
         best: _Attempt | None = None
-        if not use_ff:
+        if not use_ff and n == 2:
+            # COLMAP's mappers keep no two-frame model (stages.sfm.two_view); there is no second mapper to
+            # cross-check with either, so the checks (pair consistency, focal sensitivity) decide alone
+            try:
+                pair = two_view_initialisation(data, cameras, cfg.min_pair_inliers, seed=cfg.seed)
+            except InitialiserError as exc:
+                log.info("%s: two-view: %s", clip.clip_id, exc)
+                best = _Attempt("two-view", "essential", None, 0, {}, ("registered_ratio", 0.0))
+            else:
+                recs = [
+                    reconstruct_from_poses(
+                        pair, cameras, data.frames, image_ids, db, frames_dir, params, True, log_path
+                    )
+                ]
+                best = attempt("two-view", recs)
+        elif not use_ff:
             best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path))
             other: _Attempt | None = None
             alt_params = replace(params, kind=cfg.fallback_mapper)
@@ -322,8 +340,8 @@ class SfmStage(Stage):
                     # 8 / 9 witnesses with translations 15-30 deg off; the incremental one failed it)
                     best.values["mapper_agreement"] = 0.0
                 best.failure = chk.first_failure(best.values, th)
-            if cfg.init == "auto" and cfg.initialiser != "none" and best.failure is not None:
-                use_ff = True
+        if best is not None and best.failure is not None and cfg.init == "auto" and cfg.initialiser != "none":
+            use_ff = True
         if use_ff:
             assert initialiser is not None
             init = init or initialiser.initialise(clip.source, frames)

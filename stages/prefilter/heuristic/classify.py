@@ -109,7 +109,11 @@ def classify(
     if reasons_hard:
         return HeuristicResult(Verdict("REJECT_HARD", "; ".join(reasons_hard), scene), scores, cut_frames)
     reasons_soft = []
-    if not moving_camera:
+    if par.n_pairs == 0:
+        # nothing was measured: no frame pair shares enough verified matches (SIFT fails the two Sacre-Coeur
+        # photos of LightGlue's demo, and so does the matches stage): not evidence of a still camera
+        reasons_soft.append("camera motion unmeasurable: no two frames share 15 matches a fundamental matrix explains")
+    elif not moving_camera:
         reasons_soft.append(f"stationary camera (median motion {par.motion:.4f} of the diagonal)")
     elif par.parallax < cfg.parallax_min:
         reasons_soft.append(f"rotation/zoom only: no parallax (homography residual {par.parallax:.4f} of the diagonal)")
