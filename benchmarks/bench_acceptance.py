@@ -43,6 +43,9 @@ SHARED = {
     "multiview_sacre_coeur_hloc": ("mapping", False),
     "image_pairs_lightglue_assets": (".", False),
 }
+#: shared cases whose calibration is a file of the case rather than one beside its images: the run gets a
+#: folder of links to the images plus the ``intrinsics.json`` ingest reads, as a user who has it would give it
+CALIBRATION = {"middlebury2014_motorcycle_stereo": "gt/calib.json"}
 #: shared cases the pre-filter must reject (data/README.md)
 MUST_REJECT = {
     "video_shot_cuts_bikes",
@@ -60,6 +63,18 @@ def cli(*args: str) -> None:
     cmd = [sys.executable, "-m", "annotate", *args]
     print("$ annotate " + " ".join(args), flush=True)
     subprocess.run(cmd, check=True, cwd=REPO)
+
+
+def _with_calibration(images: Path, calib: Path, folder: Path) -> Path:
+    """``folder`` with links to the images of ``images`` and ``intrinsics.json`` from a JSON calibration
+    holding fx, fy, cx, cy, width, height."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for image in sorted(p for p in images.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")):
+        if not (folder / image.name).exists():
+            (folder / image.name).symlink_to(image)
+    c = json.loads(calib.read_text())
+    (folder / "intrinsics.json").write_text(json.dumps({k: c[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}))
+    return folder.resolve()
 
 
 def prepare(out: Path, max_frames: int, max_side: int) -> tuple[Path, Path, dict[str, bool]]:
@@ -85,7 +100,10 @@ def prepare(out: Path, max_frames: int, max_side: int) -> tuple[Path, Path, dict
             continue
         if has_gt and not (gt / case).exists():
             convert(root / case, gt / case, "auto", ReaderOptions())
-        sources[str((root / case / inner).resolve())] = case in MUST_REJECT
+        src = (root / case / inner).resolve()
+        if case in CALIBRATION:
+            src = _with_calibration(src, root / case / CALIBRATION[case], out / "inputs" / case / inner)
+        sources[str(src)] = case in MUST_REJECT
     lst = out / "clips.txt"
     lst.write_text("".join(f"{s}\n" for s in sources))
     cfg = out / "acceptance.toml"
