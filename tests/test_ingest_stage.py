@@ -197,3 +197,62 @@ def test_a_calibration_for_another_aspect_ratio_is_refused(tmp_path):
     with pytest.raises(CalibrationError, match="aspect"):
         cal.for_frame((64, 48), (64, 48))
     np.testing.assert_allclose(cal.for_frame((200, 200), (50, 50))[0], [0.5, 0, -0.25])  # from its 100 x 100
+
+
+#: Middlebury 2014 "Motorcycle" calib.txt, full resolution (the shared case is this pair down-sampled x4)
+MIDDLEBURY_CALIB = """cam0=[3979.911 0 1244.772; 0 3979.911 1019.507; 0 0 1]
+cam1=[3979.911 0 1369.115; 0 3979.911 1019.507; 0 0 1]
+doffs=124.343
+baseline=193.001
+width=2964
+height=1988
+ndisp=270
+isint=0
+vmin=23
+vmax=245
+dyavg=0
+dymax=0
+"""
+
+
+def test_middlebury_calib_parses_both_cameras_and_refuses_malformed_ones():
+    from stages.common.calib_files import is_middlebury_calib, parse_middlebury_calib
+
+    c = parse_middlebury_calib(MIDDLEBURY_CALIB)
+    assert is_middlebury_calib(MIDDLEBURY_CALIB) and not is_middlebury_calib("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    assert c.cam0[0, 0] == 3979.911 and c.cam0[1, 2] == 1019.507
+    assert c.cam1[0, 2] - c.cam0[0, 2] == pytest.approx(c.doffs, abs=1e-9)
+    assert c.baseline_mm == 193.001 and c.size == (2964, 1988)
+    with pytest.raises(ValueError, match="cam1"):
+        parse_middlebury_calib("cam0=[1 0 1; 0 1 1; 0 0 1]\n")
+    with pytest.raises(ValueError, match="9 numbers"):
+        parse_middlebury_calib(
+            MIDDLEBURY_CALIB.replace("0 3979.911 1019.507; 0 0 1]\ncam1", "0 3979.911; 0 0 1]\ncam1")
+        )
+
+
+def test_a_middlebury_folder_gets_each_image_its_own_k(tmp_path):
+    """im0 / im1 with Middlebury's calib.txt inside the folder: each frame gets its camera's K, scaled to the
+    written size; an image that is neither im0* nor im1* fails the clip; a calib.txt in another format is
+    not a calibration."""
+    pair = tmp_path / "pair"
+    make_image_folder(pair, 2, size=(2964 // 8, 1988 // 8))
+    for i, name in enumerate(("im0.png", "im1.png")):
+        (pair / f"frame{i:03d}.png").rename(pair / name)
+    (pair / "calib.txt").write_text(MIDDLEBURY_CALIB)
+    odd = make_image_folder(tmp_path / "odd", 2, size=(2964 // 8, 1988 // 8))
+    (odd / "calib.txt").write_text(MIDDLEBURY_CALIB)
+    other = make_image_folder(tmp_path / "other", 2)
+    (other / "calib.txt").write_text("focal 500\n")
+    _, rows = run_ingest(tmp_path / "w", write_list(tmp_path / "l.txt", [pair, odd, other]))
+
+    row = rows[str(pair.resolve())]
+    assert row["status"] == "ok" and row["calibration"] == str((pair / "calib.txt").resolve())
+    frames = json.loads((tmp_path / "w" / row["artifact_dir"] / "frames.json").read_text())
+    assert [f["source"] for f in frames] == ["im0.png", "im1.png"]
+    s = frames[0]["width"] / 2964
+    k0, k1 = (np.asarray(f["intrinsics"]) for f in frames)
+    assert k0[0, 0] == pytest.approx(3979.911 * s, rel=1e-3)
+    assert k1[0, 2] - k0[0, 2] == pytest.approx(124.343 * s, rel=1e-3)
+    assert rows[str(odd.resolve())]["status"] == "failed" and "im0" in rows[str(odd.resolve())]["error"]
+    assert rows[str(other.resolve())]["status"] == "ok" and rows[str(other.resolve())]["calibration"] is None

@@ -515,3 +515,51 @@ def test_reference_intrinsics_and_poses_without_refinement_reproduce_the_referen
     gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
     assert np.allclose(pred.intrinsics[0], gt_k, atol=1e-6)
     assert row["mean_reprojection_error"] < 1.0
+
+
+def _middlebury_pair(gt_dir: Path, folder: Path, a: int, b: int, shift: int) -> Scene:
+    """Frames a and b of a rendered clip as a Middlebury-format stereo folder: im0 is frame a without its
+    last ``shift`` columns, im1 frame b without its first ``shift`` (so cam1's cx is ``shift`` px less),
+    and calib.txt with both cameras. Returns the GT scene."""
+    gt = read_scene(gt_dir)
+    folder.mkdir()
+    h, w = gt.images[a].shape[:2]
+    cv2.imwrite(str(folder / "im0.png"), cv2.cvtColor(gt.images[a][:, : w - shift], cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(folder / "im1.png"), cv2.cvtColor(gt.images[b][:, shift:], cv2.COLOR_RGB2BGR))
+    k0, k1 = gt.intrinsics[a].copy(), gt.intrinsics[b].copy()
+    k1[0, 2] -= shift
+
+    def fmt(k: np.ndarray) -> str:
+        return f"[{k[0, 0]:.6f} 0 {k[0, 2]:.6f}; 0 {k[1, 1]:.6f} {k[1, 2]:.6f}; 0 0 1]"
+
+    (folder / "calib.txt").write_text(
+        f"cam0={fmt(k0)}\ncam1={fmt(k1)}\ndoffs={-shift}\nbaseline=100.0\nwidth={w - shift}\nheight={h}\nndisp=64\n"
+    )
+    return gt
+
+
+@pytest.mark.parametrize("cameras", ["auto", "shared"])
+def test_middlebury_calibration_gives_each_frame_its_own_camera(synth, tmp_path, cameras):
+    """A stereo pair in Middlebury's layout (im0, im1, calib.txt whose cam0 and cam1 differ in cx): ingest
+    reads a K per image and sfm gives each frame its own, held fixed. The control, one shared camera (the
+    first frame's K), fits the same matches with the right frame's pose off instead."""
+    gt = _middlebury_pair(synth / "gt" / "static-orbit", tmp_path / "pair", 5, 6, 12)
+    rows = _run(tmp_path / "w", tmp_path / "pair", {"sfm": {"cameras": cameras}})
+    (ingest,) = rows["ingest"]
+    assert ingest["calibration"] == str(tmp_path / "pair" / "calib.txt")
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", row["reason"]
+    assert row["mapper"] == "two-view" and row["intrinsics_source"] == "input"
+    assert row["n_cameras"] == (2 if cameras == "auto" else 1)
+    pred = read_scene(tmp_path / "w" / row["artifact_dir"] / "scene", load_images=False, load_depths=False)
+    rel = relative_pose(pred.cam_from_worlds[0], pred.cam_from_worlds[1])
+    ref = relative_pose(gt.cam_from_worlds[5], gt.cam_from_worlds[6])
+    rot = float(rotation_angle_deg(rel[:, :3] @ ref[:, :3].T))
+    cos = rel[:, 3] @ ref[:, 3] / np.linalg.norm(rel[:, 3]) / np.linalg.norm(ref[:, 3])
+    trans = float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    # measured: own cameras 0.027 deg / 0.043 deg (rotation / translation direction), shared 0.155 / 0.56
+    if cameras == "auto":
+        assert pred.intrinsics[1][0, 2] == pytest.approx(pred.intrinsics[0][0, 2] - 12, abs=1e-6)
+        assert rot < 0.1 and trans < 0.2
+    else:
+        assert trans > 0.3

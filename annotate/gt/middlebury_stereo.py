@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 from pathlib import Path
 
 import numpy as np
 
 from annotate.gt.base import GTError, ReaderOptions, first_dir, list_images, load_images, make_extra, output_names
+from stages.common.calib_files import parse_middlebury_calib
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
@@ -77,22 +77,21 @@ def parse_calib(path: Path) -> dict[str, float]:
             raise GTError(f"{path}: needs fx, fy, cx, cy, doffs_px, baseline_m ({exc})") from exc
         out["cx_right"] = float(c.get("cx_right", out["cx"] + out["doffs"]))
         return out
-    kv = dict(line.split("=", 1) for line in path.read_text().splitlines() if "=" in line)
     try:
-        cams = [
-            np.array(re.split(r"[\s;]+", kv[k].strip(" []")), dtype=np.float64).reshape(3, 3) for k in ("cam0", "cam1")
-        ]
-        return {
-            "fx": cams[0][0, 0],
-            "fy": cams[0][1, 1],
-            "cx": cams[0][0, 2],
-            "cy": cams[0][1, 2],
-            "cx_right": cams[1][0, 2],
-            "doffs": float(kv["doffs"]),
-            "baseline": float(kv["baseline"]) / 1000.0,
-        }
-    except (KeyError, ValueError) as exc:
+        c = parse_middlebury_calib(path.read_text())
+    except ValueError as exc:
         raise GTError(f"{path}: needs cam0, cam1, doffs, baseline ({exc})") from exc
+    if c.baseline_mm is None:
+        raise GTError(f"{path}: needs cam0, cam1, doffs, baseline (no baseline= line)")
+    return {
+        "fx": c.cam0[0, 0],
+        "fy": c.cam0[1, 1],
+        "cx": c.cam0[0, 2],
+        "cy": c.cam0[1, 2],
+        "cx_right": c.cam1[0, 2],
+        "doffs": c.doffs,
+        "baseline": c.baseline_mm / 1000.0,
+    }
 
 
 def _pair(src: Path) -> tuple[Path, Path]:

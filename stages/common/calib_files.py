@@ -4,9 +4,17 @@ KITTI odometry ``calib.txt``: one rectified 3 x 4 projection matrix per line, ro
 (``P0: ...``); other labelled lines (``Tr:``, velodyne-to-camera) are skipped. K = P[:, :3]. The image
 folder names the camera: ``image_0`` / ``image_l`` -> P0, ``image_1`` / ``image_r`` -> P1, ``image_2`` ->
 P2, ``image_3`` -> P3.
+
+Middlebury stereo ``calib.txt`` (2005-2021 datasets), beside ``im0.png`` (left) and ``im1.png`` (right):
+``key=value`` lines, ``cam0=[f 0 cx; 0 f cy; 0 0 1]`` and ``cam1=[...]`` (pixels; the two differ in cx by
+``doffs``), ``baseline`` in millimetres, ``width`` / ``height`` of the images, and others (``ndisp``,
+``vmin`` ...) that are not used here.
 """
 
 from __future__ import annotations
+
+import re
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,3 +40,41 @@ def parse_kitti_projections(text: str) -> list[np.ndarray]:
     if not mats:
         raise ValueError("no projection matrices")
     return mats
+
+
+@dataclass(frozen=True)
+class MiddleburyCalib:
+    """``cam0`` / ``cam1``: (3, 3) K of the left / right image, Middlebury's pixel coordinates; ``doffs``:
+    cx1 - cx0 in pixels; ``baseline_mm``; ``size``: (width, height) when the file gives it."""
+
+    cam0: np.ndarray
+    cam1: np.ndarray
+    doffs: float
+    baseline_mm: float | None
+    size: tuple[int, int] | None
+
+
+def is_middlebury_calib(text: str) -> bool:
+    """Whether a ``calib.txt`` is Middlebury's (it has a ``cam0=`` line)."""
+    return any(line.replace(" ", "").startswith("cam0=") for line in text.splitlines())
+
+
+def parse_middlebury_calib(text: str) -> MiddleburyCalib:
+    """Middlebury ``calib.txt`` contents -> :class:`MiddleburyCalib`. Raises ValueError when cam0 / cam1 are
+    missing or not 3 x 3 with positive focal lengths, or a number does not parse."""
+    kv = {k.strip(): v.strip() for k, v in (line.split("=", 1) for line in text.splitlines() if "=" in line)}
+    cams = []
+    for key in ("cam0", "cam1"):
+        if key not in kv:
+            raise ValueError(f"no {key}= line")
+        values = [v for v in re.split(r"[\s;]+", kv[key].strip("[] ")) if v]
+        if len(values) != 9:
+            raise ValueError(f"{key} needs 9 numbers, found {len(values)}")
+        k = np.array(values, dtype=np.float64).reshape(3, 3)
+        if not (k[0, 0] > 0 and k[1, 1] > 0):
+            raise ValueError(f"{key}: focal lengths must be positive")
+        cams.append(k)
+    doffs = float(kv["doffs"]) if "doffs" in kv else float(cams[1][0, 2] - cams[0][0, 2])
+    baseline = float(kv["baseline"]) if "baseline" in kv else None
+    size = (int(kv["width"]), int(kv["height"])) if "width" in kv and "height" in kv else None
+    return MiddleburyCalib(cams[0], cams[1], doffs, baseline, size)

@@ -7,7 +7,10 @@ Looked for, in this order:
   size when W, H are left out; a video's in display orientation), pixel centres at integers (OpenCV's
   convention);
 - KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
-  ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size.
+  ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size;
+- Middlebury's stereo ``calib.txt`` inside an image folder (a file with a ``cam0=`` line): ``cam0`` for the
+  images whose name starts with ``im0`` (left), ``cam1`` for ``im1`` (right; ``im1E``, ``im1L`` too), for
+  the source size. The two differ in cx, so sfm gives such a pair one camera per frame.
 
 Either way the frames are taken to be undistorted (rectified) pinhole images with that K. A calibration
 file that is there but cannot be read is an error (a ``failed`` row), never silently ignored: the clip
@@ -23,7 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from stages.base import StageError
-from stages.common.calib_files import KITTI_IMAGE_DIRS, parse_kitti_projections
+from stages.common.calib_files import (
+    KITTI_IMAGE_DIRS,
+    is_middlebury_calib,
+    parse_kitti_projections,
+    parse_middlebury_calib,
+)
 from stages.common.geometry import scale_intrinsics
 
 
@@ -39,9 +47,22 @@ class Calibration:
     k: np.ndarray
     size: tuple[int, int] | None
     path: Path
+    #: per-image K by file-name prefix (Middlebury: "im0" -> cam0, "im1" -> cam1); None: ``k`` for every frame
+    by_prefix: tuple[tuple[str, np.ndarray], ...] | None = None
 
-    def for_frame(self, source_size: tuple[int, int], frame_size: tuple[int, int]) -> np.ndarray:
-        """(3, 3) K for a frame of ``frame_size`` written from a source image of ``source_size``."""
+    def for_frame(
+        self, source_size: tuple[int, int], frame_size: tuple[int, int], source_key: str | int | None = None
+    ) -> np.ndarray:
+        """(3, 3) K for a frame of ``frame_size`` written from a source image of ``source_size``;
+        ``source_key``: the frame's source (a folder's file name), which picks the K of a per-image
+        calibration."""
+        k = self.k
+        if self.by_prefix is not None:
+            name = Path(str(source_key)).name.lower()
+            k = next((kk for prefix, kk in self.by_prefix if name.startswith(prefix)), None)
+            if k is None:
+                prefixes = ", ".join(prefix for prefix, _ in self.by_prefix)
+                raise CalibrationError(f"{self.path}: no camera for {source_key!r} (images must start with {prefixes})")
         if not all(source_size):
             raise CalibrationError(f"{self.path}: the source's size is unknown; the calibration cannot be scaled")
         ref = self.size or source_size
@@ -50,7 +71,7 @@ class Calibration:
                 f"{self.path}: calibrated for {ref[0]}x{ref[1]}, but the source is {source_size[0]}x{source_size[1]}"
                 " (another aspect ratio)"
             )
-        return scale_intrinsics(self.k, frame_size[0] / ref[0], frame_size[1] / ref[1])
+        return scale_intrinsics(k, frame_size[0] / ref[0], frame_size[1] / ref[1])
 
 
 def sidecar_path(source: Path) -> Path:
@@ -80,6 +101,16 @@ def _read_kitti(path: Path, camera: int) -> Calibration:
     return Calibration(projections[camera][:, :3].copy(), None, path)
 
 
+def _read_middlebury(path: Path, text: str) -> Calibration:
+    try:
+        c = parse_middlebury_calib(text)
+    except ValueError as exc:
+        raise CalibrationError(f"{path}: {exc}") from None
+    if c.size is not None and min(c.size) <= 0:
+        raise CalibrationError(f"{path}: width and height must be positive")
+    return Calibration(c.cam0, c.size, path, by_prefix=(("im0", c.cam0), ("im1", c.cam1)))
+
+
 def find_calibration(source: Path) -> Calibration | None:
     """The calibration that comes with ``source`` (a video file or an image folder), or None."""
     sidecar = sidecar_path(source)
@@ -87,4 +118,12 @@ def find_calibration(source: Path) -> Calibration | None:
         return _read_json(sidecar)
     if source.is_dir() and source.name in KITTI_IMAGE_DIRS and (source.parent / "calib.txt").is_file():
         return _read_kitti(source.parent / "calib.txt", KITTI_IMAGE_DIRS[source.name])
+    inside = source / "calib.txt"
+    if source.is_dir() and inside.is_file():
+        try:
+            text = inside.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CalibrationError(f"{inside}: {exc!r}") from None
+        if is_middlebury_calib(text):
+            return _read_middlebury(inside, text)
     return None

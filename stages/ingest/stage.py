@@ -62,7 +62,7 @@ class Config(StageConfig):
 @register
 class IngestStage(Stage):
     name = "ingest"
-    version = 2
+    version = 3
     requires = ()
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
@@ -119,7 +119,7 @@ class IngestStage(Stage):
             e["scale"] = e["width"] / sw if sw else 1.0
             e["source_width"], e["source_height"] = sw, sh
             if cal is not None:
-                e["intrinsics"] = cal.for_frame((sw, sh), (e["width"], e["height"])).tolist()
+                e["intrinsics"] = cal.for_frame((sw, sh), (e["width"], e["height"]), e["source"]).tolist()
         columns["calibration"] = str(cal.path) if cal is not None else None
         (ctx.artifact_dir / "frames.json").write_text(json.dumps(entries, indent=0))
         columns.update(

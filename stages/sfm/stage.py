@@ -212,7 +212,14 @@ class SfmStage(Stage):
         entries = [by_name.get(name, {}) for name in data.frames]  # ingest's entries, in the matches' order
         frame_sizes = [(e.get("width", data.width), e.get("height", data.height)) for e in entries]
         sizes = sorted(set(frame_sizes))
-        per_frame = cfg.cameras == "per-frame" or (cfg.cameras == "auto" and len(sizes) > 1)
+        given = [e.get("intrinsics") for e in entries]  # the input's calibration, per frame (ingest)
+        input_k = [np.asarray(k, dtype=np.float64) for k in given] if all(k is not None for k in given) else None
+        # frames of one size whose given K differ (a Middlebury stereo pair: cx differs by doffs) need one
+        # camera each as much as frames of several sizes do
+        k_differ = (
+            cfg.intrinsics == "auto" and input_k is not None and float(np.ptp(np.stack(input_k), axis=0).max()) > 1e-6
+        )
+        per_frame = cfg.cameras == "per-frame" or (cfg.cameras == "auto" and (len(sizes) > 1 or k_differ))
         if len(sizes) > 1 and not per_frame:  # sfm.cameras = "shared": one camera cannot fit frames of two sizes
             return StageResult.rejected(
                 f"check uniform_size failed: the frames have {len(sizes)} sizes ({sizes[:3]}...); "
@@ -249,10 +256,8 @@ class SfmStage(Stage):
                 [k if ok else None for k, ok in zip(init.intrinsics, init.known, strict=True)],
                 "reference",
             )
-        elif cfg.intrinsics == "auto":
-            given = [e.get("intrinsics") for e in entries]
-            if all(k is not None for k in given):
-                known_k, source = [np.asarray(k, dtype=np.float64) for k in given], "input"
+        elif cfg.intrinsics == "auto" and input_k is not None:
+            known_k, source = input_k, "input"
         focal_estimated = known_k is None
         cameras = clip_cameras(frame_sizes, per_frame, known_k, cfg)
         db = out / "database.db"
