@@ -44,7 +44,8 @@ SHARED = {
     "image_pairs_lightglue_assets": (".", False),
 }
 #: shared cases whose calibration is a file of the case rather than one beside its images: the run gets a
-#: folder of links to the images plus the ``intrinsics.json`` ingest reads, as a user who has it would give it
+#: folder of links to the images plus the calibration file ingest reads (Middlebury's calib.txt), as the
+#: dataset ships it
 CALIBRATION = {"middlebury2014_motorcycle_stereo": "gt/calib.json"}
 #: shared cases the pre-filter must reject (data/README.md)
 MUST_REJECT = {
@@ -66,14 +67,17 @@ def cli(*args: str) -> None:
 
 
 def _with_calibration(images: Path, calib: Path, folder: Path) -> Path:
-    """``folder`` with links to the images of ``images`` and ``intrinsics.json`` from a JSON calibration
-    holding fx, fy, cx, cy, width, height."""
+    """``folder`` with links to the images of ``images`` and the Middlebury ``calib.txt`` ingest reads, made
+    from a JSON calibration of a rectified pair (fx, fy, cx, cy, doffs_px, baseline_m, width, height;
+    the right camera's cx is the left's plus doffs)."""
     folder.mkdir(parents=True, exist_ok=True)
     for image in sorted(p for p in images.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")):
         if not (folder / image.name).exists():
             (folder / image.name).symlink_to(image)
-    c = json.loads(calib.read_text())
-    (folder / "intrinsics.json").write_text(json.dumps({k: c[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}))
+    from stages.common.calib_files import format_middlebury_calib, middlebury_calib_from_json
+
+    c = middlebury_calib_from_json(json.loads(calib.read_text()))
+    (folder / "calib.txt").write_text(format_middlebury_calib(c))
     return folder.resolve()
 
 

@@ -216,7 +216,7 @@ dymax=0
 
 
 def test_middlebury_calib_parses_both_cameras_and_refuses_malformed_ones():
-    from stages.common.calib_files import is_middlebury_calib, parse_middlebury_calib
+    from stages.common.calib_files import format_middlebury_calib, is_middlebury_calib, parse_middlebury_calib
 
     c = parse_middlebury_calib(MIDDLEBURY_CALIB)
     assert is_middlebury_calib(MIDDLEBURY_CALIB) and not is_middlebury_calib("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")
@@ -225,6 +225,9 @@ def test_middlebury_calib_parses_both_cameras_and_refuses_malformed_ones():
     assert c.baseline_mm == 193.001 and c.size == (2964, 1988)
     with pytest.raises(ValueError, match="cam1"):
         parse_middlebury_calib("cam0=[1 0 1; 0 1 1; 0 0 1]\n")
+    back = parse_middlebury_calib(format_middlebury_calib(c))  # the writer the tests and benchmarks use
+    np.testing.assert_array_equal(np.stack([back.cam0, back.cam1]), np.stack([c.cam0, c.cam1]))
+    assert (back.doffs, back.baseline_mm, back.size) == (c.doffs, c.baseline_mm, c.size)
     with pytest.raises(ValueError, match="9 numbers"):
         parse_middlebury_calib(
             MIDDLEBURY_CALIB.replace("0 3979.911 1019.507; 0 0 1]\ncam1", "0 3979.911; 0 0 1]\ncam1")
@@ -254,5 +257,5 @@ def test_a_middlebury_folder_gets_each_image_its_own_k(tmp_path):
     k0, k1 = (np.asarray(f["intrinsics"]) for f in frames)
     assert k0[0, 0] == pytest.approx(3979.911 * s, rel=1e-3)
     assert k1[0, 2] - k0[0, 2] == pytest.approx(124.343 * s, rel=1e-3)
-    assert rows[str(odd.resolve())]["status"] == "failed" and "im0" in rows[str(odd.resolve())]["error"]
+    assert rows[str(odd.resolve())]["status"] == "failed" and "no camera for" in rows[str(odd.resolve())]["error"]
     assert rows[str(other.resolve())]["status"] == "ok" and rows[str(other.resolve())]["calibration"] is None

@@ -12,6 +12,7 @@ import numpy as np
 import pycolmap
 import pytest
 
+from stages.common.calib_files import MiddleburyCalib, format_middlebury_calib
 from stages.common.geometry import relative_pose, rotation_angle_deg, scale_intrinsics
 from stages.common.layout import Scene, read_scene, write_scene
 from stages.common.source_match import match_source_keys
@@ -528,13 +529,8 @@ def _middlebury_pair(gt_dir: Path, folder: Path, a: int, b: int, shift: int) -> 
     cv2.imwrite(str(folder / "im1.png"), cv2.cvtColor(gt.images[b][:, shift:], cv2.COLOR_RGB2BGR))
     k0, k1 = gt.intrinsics[a].copy(), gt.intrinsics[b].copy()
     k1[0, 2] -= shift
-
-    def fmt(k: np.ndarray) -> str:
-        return f"[{k[0, 0]:.6f} 0 {k[0, 2]:.6f}; 0 {k[1, 1]:.6f} {k[1, 2]:.6f}; 0 0 1]"
-
-    (folder / "calib.txt").write_text(
-        f"cam0={fmt(k0)}\ncam1={fmt(k1)}\ndoffs={-shift}\nbaseline=100.0\nwidth={w - shift}\nheight={h}\nndisp=64\n"
-    )
+    calib = MiddleburyCalib(k0, k1, -float(shift), 100.0, (w - shift, h))
+    (folder / "calib.txt").write_text(format_middlebury_calib(calib) + "ndisp=64\n")
     return gt
 
 

@@ -439,26 +439,29 @@ def test_shuffled_repetitive_clip_is_not_accepted_with_wrong_poses(synth, tmp_pa
 
 
 def _stereo_pair(shared_data: Path, tmp: Path, calibrated: bool) -> Path:
-    """The Middlebury motorcycle pair as a user would give it: a folder of its two images (links to the
-    shared files), with the case's calibration as ``intrinsics.json`` when ``calibrated``."""
+    """The Middlebury motorcycle pair as Middlebury ships a pair: a folder of its two images (links to the
+    shared files) with, when ``calibrated``, a ``calib.txt`` written from the case's ``gt/calib.json``
+    (cam1's cx is cam0's plus doffs)."""
     case = shared_data / "middlebury2014_motorcycle_stereo"
     folder = tmp / "motorcycle"
     folder.mkdir()
     for image in sorted((case / "images").glob("*.png")):
         (folder / image.name).symlink_to(image)
     if calibrated:
-        c = json.loads((case / "gt" / "calib.json").read_text())
-        keys = ("fx", "fy", "cx", "cy", "width", "height")
-        (folder / "intrinsics.json").write_text(json.dumps({k: c[k] for k in keys}))
+        from stages.common.calib_files import format_middlebury_calib, middlebury_calib_from_json
+
+        c = middlebury_calib_from_json(json.loads((case / "gt" / "calib.json").read_text()))
+        (folder / "calib.txt").write_text(format_middlebury_calib(c))
     return folder
 
 
 @pytest.mark.slow
 def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(shared_data, tmp_path):
     """Two frames: COLMAP's mappers keep no model of them; the two-view path does (essential matrix with
-    the given K, triangulation, bundle adjustment), and the whole pipeline exports depth on it. Measured:
-    AUC@3 100.0, 441 points at 0.10 px; δ<1.25 99.5 %, AbsRel 0.037 over 28.0 % of the pixels (96.5 %,
-    0.049, 45.5 % before mvs.max_cost_one_source)."""
+    the given cameras, one per image, triangulation, bundle adjustment), and the whole pipeline exports
+    depth on it. Measured: AUC@3 100.0, 779 points at 0.09 px; δ<1.25 99.8 %, AbsRel 0.0045 over 45 % of
+    the pixels. With cam0's K for both images (cx 31 px off for the right one) every check passed too, at
+    AbsRel 0.037: a rectified pair fits a projectively distorted scene just as well."""
     from annotate.evaluation import evaluate_scene
     from annotate.gt import read_gt
     from stages.common.layout import read_scene
@@ -467,8 +470,8 @@ def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(share
     rows = run_case(tmp_path / "w", _stereo_pair(shared_data, tmp_path, calibrated=True), {}, stages)
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
-    assert row["mapper"] == "two-view" and row["intrinsics_source"] == "input"
-    assert row["n_registered"] == 2 and row["n_points"] > 200 and row["mean_reprojection_error"] < 0.5
+    assert row["mapper"] == "two-view" and row["intrinsics_source"] == "input" and row["n_cameras"] == 2
+    assert row["n_registered"] == 2 and row["n_points"] > 500 and row["mean_reprojection_error"] < 0.5
     gt = read_gt(shared_data / "middlebury2014_motorcycle_stereo")  # with its depth
     m = score(tmp_path / "w", row, gt)
     assert m.auc3 >= 95.0
@@ -477,7 +480,7 @@ def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(share
     pred = read_scene(tmp_path / "w" / cons["artifact_dir"] / "scene", load_images=False)
     frames = json.loads(next((tmp_path / "w" / "clips").glob("*/ingest-*/frames.json")).read_text())
     d = evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
-    assert d.delta125 >= 99.0 and d.absrel <= 0.05 and d.valid_fraction >= 0.2
+    assert d.delta125 >= 99.5 and d.absrel <= 0.01 and d.valid_fraction >= 0.35
 
 
 @pytest.mark.slow

@@ -78,3 +78,27 @@ def parse_middlebury_calib(text: str) -> MiddleburyCalib:
     baseline = float(kv["baseline"]) if "baseline" in kv else None
     size = (int(kv["width"]), int(kv["height"])) if "width" in kv and "height" in kv else None
     return MiddleburyCalib(cams[0], cams[1], doffs, baseline, size)
+
+
+def format_middlebury_calib(c: MiddleburyCalib) -> str:
+    """The ``calib.txt`` text of ``c`` (what :func:`parse_middlebury_calib` reads back)."""
+
+    def mat(k: np.ndarray) -> str:
+        return "[" + "; ".join(" ".join(f"{v:.10g}" for v in row) for row in k) + "]"
+
+    lines = [f"cam0={mat(c.cam0)}", f"cam1={mat(c.cam1)}", f"doffs={c.doffs:.10g}"]
+    if c.baseline_mm is not None:
+        lines.append(f"baseline={c.baseline_mm:.10g}")
+    if c.size is not None:
+        lines += [f"width={c.size[0]}", f"height={c.size[1]}"]
+    return "\n".join(lines) + "\n"
+
+
+def middlebury_calib_from_json(d: dict) -> MiddleburyCalib:
+    """A rectified pair's calibration from a JSON object with fx, fy, cx, cy, doffs_px (cx1 - cx0),
+    baseline_m and optionally width, height (the shared Middlebury case's ``gt/calib.json``)."""
+    k0 = np.array([[d["fx"], 0.0, d["cx"]], [0.0, d["fy"], d["cy"]], [0.0, 0.0, 1.0]])
+    k1 = k0.copy()
+    k1[0, 2] += d["doffs_px"]
+    size = (int(d["width"]), int(d["height"])) if "width" in d and "height" in d else None
+    return MiddleburyCalib(k0, k1, float(d["doffs_px"]), float(d["baseline_m"]) * 1000.0, size)

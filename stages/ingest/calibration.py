@@ -9,8 +9,10 @@ Looked for, in this order:
 - KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
   ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size;
 - Middlebury's stereo ``calib.txt`` inside an image folder (a file with a ``cam0=`` line): ``cam0`` for the
-  images whose name starts with ``im0`` (left), ``cam1`` for ``im1`` (right; ``im1E``, ``im1L`` too), for
-  the source size. The two differ in cx, so sfm gives such a pair one camera per frame.
+  left image (name starting with ``im0``, or containing ``left``), ``cam1`` for the right one (``im1``,
+  ``im1E``, ``im1L``, or ``right``), for the source size. The two differ in cx, so sfm gives such a pair
+  one camera per frame; one K for both would reconstruct a projectively distorted scene that fits the
+  matches exactly (a rectified pair cannot tell).
 
 Either way the frames are taken to be undistorted (rectified) pinhole images with that K. A calibration
 file that is there but cannot be read is an error (a ``failed`` row), never silently ignored: the clip
@@ -20,6 +22,7 @@ would otherwise be reconstructed with an estimated focal length that the user me
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,8 +50,9 @@ class Calibration:
     k: np.ndarray
     size: tuple[int, int] | None
     path: Path
-    #: per-image K by file-name prefix (Middlebury: "im0" -> cam0, "im1" -> cam1); None: ``k`` for every frame
-    by_prefix: tuple[tuple[str, np.ndarray], ...] | None = None
+    #: per-image K: (regular expression searched in the lower-case file stem, K), first match wins; None: ``k``
+    #: for every frame
+    by_name: tuple[tuple[str, np.ndarray], ...] | None = None
 
     def for_frame(
         self, source_size: tuple[int, int], frame_size: tuple[int, int], source_key: str | int | None = None
@@ -57,12 +61,12 @@ class Calibration:
         ``source_key``: the frame's source (a folder's file name), which picks the K of a per-image
         calibration."""
         k = self.k
-        if self.by_prefix is not None:
-            name = Path(str(source_key)).name.lower()
-            k = next((kk for prefix, kk in self.by_prefix if name.startswith(prefix)), None)
+        if self.by_name is not None:
+            stem = Path(str(source_key)).stem.lower()
+            k = next((kk for pattern, kk in self.by_name if re.search(pattern, stem)), None)
             if k is None:
-                prefixes = ", ".join(prefix for prefix, _ in self.by_prefix)
-                raise CalibrationError(f"{self.path}: no camera for {source_key!r} (images must start with {prefixes})")
+                patterns = ", ".join(repr(pattern) for pattern, _ in self.by_name)
+                raise CalibrationError(f"{self.path}: no camera for {source_key!r} (names must match {patterns})")
         if not all(source_size):
             raise CalibrationError(f"{self.path}: the source's size is unknown; the calibration cannot be scaled")
         ref = self.size or source_size
@@ -108,7 +112,7 @@ def _read_middlebury(path: Path, text: str) -> Calibration:
         raise CalibrationError(f"{path}: {exc}") from None
     if c.size is not None and min(c.size) <= 0:
         raise CalibrationError(f"{path}: width and height must be positive")
-    return Calibration(c.cam0, c.size, path, by_prefix=(("im0", c.cam0), ("im1", c.cam1)))
+    return Calibration(c.cam0, c.size, path, by_name=(("^im0|left", c.cam0), ("^im1|right", c.cam1)))
 
 
 def find_calibration(source: Path) -> Calibration | None:

@@ -56,9 +56,9 @@ class PatchMatchOptions:
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
     max_cost_one_source: float = 0.08  #: the same for a frame with a single source view (a stereo pair): one
     #: view's cost is weaker evidence than the best k of several. Consistency output, 0.3 -> 0.08: Middlebury
-    #: motorcycle through the whole pipeline delta<1.25 96.5 -> 99.5 % (valid 46 -> 28 %), with its GT
-    #: cameras 99.41 -> 99.95 % (69 -> 37 %); three calibrated static-orbit pairs 96.6-99.6 -> 99.3-99.99 %
-    #: (38-50 -> 21-25 %)
+    #: motorcycle through the whole pipeline delta<1.25 99.1 -> 99.8 %, AbsRel 0.012 -> 0.0045 (valid 72 ->
+    #: 45 %), with its GT cameras 99.41 -> 99.95 % (69 -> 37 %); three calibrated static-orbit pairs
+    #: 96.6-99.6 -> 99.3-99.99 % (38-50 -> 21-25 %). 0.15 left one of those pairs at 98.6 %.
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
     seed: int = 0  #: random seed (results are deterministic per device)
