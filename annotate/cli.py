@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -37,13 +38,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(verbosity=-1 if args.quiet else args.verbose)
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, not at interpreter exit, so that a closed pipe is handled below
+        return rc
     except CLIError as exc:
         logging.getLogger("annotate").error("%s", exc)
         return 2
     except KeyboardInterrupt:
         logging.getLogger("annotate").warning("interrupted; rerun the same command to resume")
         return 130
+    except BrokenPipeError:
+        # the reader of stdout went away (``annotate manifest show ... | head``): stop quietly, and point
+        # stdout at /dev/null so that the interpreter's final flush does not raise again
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141  # 128 + SIGPIPE, as a shell reports it
 
 
 if __name__ == "__main__":  # pragma: no cover

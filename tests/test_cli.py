@@ -89,3 +89,15 @@ def test_user_errors_are_one_line_exit_2(tmp_path, capsys):
     assert main(["run", str(tmp_path / "l.txt"), "--set", "ingest.nosuchkey=1"]) == 2
     assert main(["status", str(tmp_path / "empty")]) == 2
     assert main(["manifest", "query", str(tmp_path), "SELEC nonsense"]) == 2
+
+
+def test_a_closed_stdout_pipe_ends_the_command_quietly(tmp_path):
+    """``annotate ... | head`` style: the reader is gone before the command writes. No traceback, and the
+    shell's status for SIGPIPE (141)."""
+    import subprocess
+    import sys
+
+    cmd = f"{{ sleep 0.5; {sys.executable} -m annotate synth --list; }} | true; echo ${{PIPESTATUS[0]}}"
+    done = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.stdout.strip() == "141", (done.stdout, done.stderr)
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr
