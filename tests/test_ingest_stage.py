@@ -259,3 +259,27 @@ def test_a_middlebury_folder_gets_each_image_its_own_k(tmp_path):
     assert k1[0, 2] - k0[0, 2] == pytest.approx(124.343 * s, rel=1e-3)
     assert rows[str(odd.resolve())]["status"] == "failed" and "no camera for" in rows[str(odd.resolve())]["error"]
     assert rows[str(other.resolve())]["status"] == "ok" and rows[str(other.resolve())]["calibration"] is None
+
+
+def test_an_intrinsics_json_may_give_each_image_its_own_k(tmp_path):
+    """``{"images": {name: K}}``: every image its own K (a stereo pair whose cameras differ in cx); an image
+    the file does not name fails the clip rather than getting another image's K."""
+    pair = make_image_folder(tmp_path / "pair", 2)
+    ks = {"frame000.png": (100.0, 32.0), "frame001.png": (100.0, 20.0)}
+    spec = {
+        "images": {n: {"fx": f, "fy": f, "cx": cx, "cy": 23.5} for n, (f, cx) in ks.items()},
+        "width": 64,
+        "height": 48,
+    }
+    (pair / "intrinsics.json").write_text(json.dumps(spec))
+    short = make_image_folder(tmp_path / "short", 2)
+    (short / "intrinsics.json").write_text(
+        json.dumps({**spec, "images": {"frame000.png": spec["images"]["frame000.png"]}})
+    )
+    _, rows = run_ingest(tmp_path / "w", write_list(tmp_path / "l.txt", [pair, short]))
+    row = rows[str(pair.resolve())]
+    assert row["status"] == "ok"
+    frames = json.loads((tmp_path / "w" / row["artifact_dir"] / "frames.json").read_text())
+    assert [f["intrinsics"][0][2] for f in frames] == [32.0, 20.0]
+    bad = rows[str(short.resolve())]
+    assert bad["status"] == "failed" and "no camera for 'frame001.png'" in bad["error"]

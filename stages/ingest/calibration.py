@@ -5,7 +5,8 @@ Looked for, in this order:
 - ``<video>.intrinsics.json`` beside a video file, or ``intrinsics.json`` inside an image folder:
   ``{"fx": .., "fy": .., "cx": .., "cy": .., "width": W, "height": H}``, pixels of a W x H image (the source
   size when W, H are left out; a video's in display orientation), pixel centres at integers (OpenCV's
-  convention);
+  convention); or, for a folder whose images have different cameras, ``{"images": {"<file name>": {"fx",
+  "fy", "cx", "cy"}, ...}, "width": W, "height": H}`` with every image named;
 - KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
   ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size;
 - Middlebury's stereo ``calib.txt`` inside an image folder (a file with a ``cam0=`` line): ``cam0`` for the
@@ -83,16 +84,31 @@ def sidecar_path(source: Path) -> Path:
     return source / "intrinsics.json" if source.is_dir() else source.with_name(source.name + ".intrinsics.json")
 
 
+def _k(d: dict) -> np.ndarray:
+    return np.array([[float(d["fx"]), 0.0, float(d["cx"])], [0.0, float(d["fy"]), float(d["cy"])], [0, 0, 1.0]])
+
+
 def _read_json(path: Path) -> Calibration:
+    """``{"fx", "fy", "cx", "cy", "width", "height"}`` for every frame, or ``{"images": {"<file name>":
+    {"fx", "fy", "cx", "cy"}, ...}, "width", "height"}`` for one K per image (a stereo pair whose cameras
+    differ)."""
     try:
         d = json.loads(path.read_text())
-        k = np.array([[float(d["fx"]), 0.0, float(d["cx"])], [0.0, float(d["fy"]), float(d["cy"])], [0, 0, 1.0]])
+        per_image = d.get("images")
+        if per_image is not None:
+            by_name = tuple((f"^{re.escape(Path(name).stem.lower())}$", _k(v)) for name, v in per_image.items())
+            if not by_name:
+                raise ValueError("'images' is empty")
+            k = by_name[0][1]
+        else:
+            by_name, k = None, _k(d)
         size = (int(d["width"]), int(d["height"])) if "width" in d and "height" in d else None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise CalibrationError(f"{path}: cannot read fx, fy, cx, cy: {exc!r}") from None
-    if not (k[0, 0] > 0 and k[1, 1] > 0) or (size is not None and min(size) <= 0):
+    ks = [kk for _, kk in by_name] if by_name else [k]
+    if not all(kk[0, 0] > 0 and kk[1, 1] > 0 for kk in ks) or (size is not None and min(size) <= 0):
         raise CalibrationError(f"{path}: focal lengths and size must be positive")
-    return Calibration(k, size, path)
+    return Calibration(k, size, path, by_name=by_name)
 
 
 def _read_kitti(path: Path, camera: int) -> Calibration:
