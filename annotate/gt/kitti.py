@@ -31,8 +31,6 @@ logger = logging.getLogger(__name__)
 NAME = "kitti"
 DESCRIPTION = "KITTI odometry: calib.txt (P0..P3) + poses.txt (camera-to-world) + image_0|image_l"
 
-_IMAGE_DIRS = KITTI_IMAGE_DIRS
-
 
 def detect(src: Path) -> bool:
     return (src / "calib.txt").is_file() and (src / "poses.txt").is_file()
@@ -58,11 +56,11 @@ def read(src: Path, options: ReaderOptions) -> Scene:
     """Read one KITTI odometry sequence folder (one camera's images)."""
     if not detect(src):
         raise GTError(f"{src}: needs calib.txt and poses.txt")
-    found = [d for d in _IMAGE_DIRS if (src / d).is_dir()]
+    found = [d for d in KITTI_IMAGE_DIRS if (src / d).is_dir()]
     if not found:
-        raise GTError(f"{src}: no image folder (one of {sorted(_IMAGE_DIRS)})")
+        raise GTError(f"{src}: no image folder (one of {sorted(KITTI_IMAGE_DIRS)})")
     img_dir = src / found[0]
-    cam_index = _IMAGE_DIRS[found[0]]
+    cam_index = KITTI_IMAGE_DIRS[found[0]]
     projections = parse_calib(src / "calib.txt")
     if cam_index >= len(projections):
         raise GTError(f"{src / 'calib.txt'}: no P{cam_index} for {img_dir.name}")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from annotate.gt.base import GTError, ReaderOptions, first_dir, list_images, load_images, make_extra, output_names
-from stages.common.calib_files import parse_middlebury_calib
+from stages.common.calib_files import middlebury_calib_from_json, parse_middlebury_calib
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
@@ -68,19 +68,15 @@ def _load_disparity(path: Path) -> np.ndarray:
 def parse_calib(path: Path) -> dict[str, float]:
     """-> {fx, fy, cx, cy, cx_right, doffs, baseline (metres)}."""
     if path.suffix == ".json":
-        c = json.loads(path.read_text())
         try:
-            out = {k: float(c[k]) for k in ("fx", "fy", "cx", "cy")}
-            out["doffs"] = float(c.get("doffs_px", c.get("doffs")))
-            out["baseline"] = float(c.get("baseline_m", c.get("baseline")))
-        except (KeyError, TypeError) as exc:
-            raise GTError(f"{path}: needs fx, fy, cx, cy, doffs_px, baseline_m ({exc})") from exc
-        out["cx_right"] = float(c.get("cx_right", out["cx"] + out["doffs"]))
-        return out
-    try:
-        c = parse_middlebury_calib(path.read_text())
-    except ValueError as exc:
-        raise GTError(f"{path}: needs cam0, cam1, doffs, baseline ({exc})") from exc
+            c = middlebury_calib_from_json(json.loads(path.read_text()))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise GTError(f"{path}: needs fx, fy, cx, cy, doffs_px, baseline_m ({exc!r})") from exc
+    else:
+        try:
+            c = parse_middlebury_calib(path.read_text())
+        except ValueError as exc:
+            raise GTError(f"{path}: needs cam0, cam1, doffs, baseline ({exc})") from exc
     if c.baseline_mm is None:
         raise GTError(f"{path}: needs cam0, cam1, doffs, baseline (no baseline= line)")
     return {

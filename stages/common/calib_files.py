@@ -95,10 +95,14 @@ def format_middlebury_calib(c: MiddleburyCalib) -> str:
 
 
 def middlebury_calib_from_json(d: dict) -> MiddleburyCalib:
-    """A rectified pair's calibration from a JSON object with fx, fy, cx, cy, doffs_px (cx1 - cx0),
-    baseline_m and optionally width, height (the shared Middlebury case's ``gt/calib.json``)."""
-    k0 = np.array([[d["fx"], 0.0, d["cx"]], [0.0, d["fy"], d["cy"]], [0.0, 0.0, 1.0]])
+    """A rectified pair's calibration from a JSON object (the shared Middlebury case's ``gt/calib.json``):
+    fx, fy, cx, cy, ``doffs_px`` (or ``doffs``; cx1 - cx0), ``baseline_m`` (or ``baseline``, metres), and
+    optionally ``cx_right`` (default cx + doffs), width, height. Raises KeyError / TypeError / ValueError
+    when a value is missing or not a number."""
+    k0 = np.array([[float(d["fx"]), 0.0, float(d["cx"])], [0.0, float(d["fy"]), float(d["cy"])], [0.0, 0.0, 1.0]])
+    doffs = float(d["doffs_px"] if "doffs_px" in d else d["doffs"])
+    baseline_m = float(d["baseline_m"] if "baseline_m" in d else d["baseline"])
     k1 = k0.copy()
-    k1[0, 2] += d["doffs_px"]
+    k1[0, 2] = float(d.get("cx_right", k0[0, 2] + doffs))
     size = (int(d["width"]), int(d["height"])) if "width" in d and "height" in d else None
-    return MiddleburyCalib(k0, k1, float(d["doffs_px"]), float(d["baseline_m"]) * 1000.0, size)
+    return MiddleburyCalib(k0, k1, doffs, baseline_m * 1000.0, size)
