@@ -22,6 +22,11 @@ Definitions (on the largest model; a clip has one shared camera, or one per fram
   depth, translation direction within 5 degrees). Run when a model's own witnesses are not unanimous or
   the clip has movers: the incremental and the global mapper go wrong in different ways, so two models
   that disagree mean at least one of them is wrong, and the clip cannot be trusted.
+- ``rotation_uncertainty_deg``: the largest predicted RMS rotation error, degrees, of any registered frame
+  relative to a reference frame, from the bundle adjustment's covariance at the model's noise level
+  (:mod:`stages.sfm.uncertainty`); infinite when the covariance cannot be computed. High when few points
+  hold a frame: sparse models that fit their observations as well as correct ones while some pose is
+  loosely held (or wrong).
 - ``focal_sensitivity``: how much the data pins the focal length down. The model is bundle-adjusted with
   the focal length held at f / k, f and k f (k = 1.25; poses, points and distortion free) and the value
   is min(median reprojection error at f / k, at k f) / median error at f. About 1 when a 25 % wrong focal
@@ -44,6 +49,7 @@ from stages.common.geometry import angle_between_deg, relative_pose, rotation_an
 from stages.common.threads import thread_map
 from stages.common.usac import find_essential
 from stages.sfm.refine import observation_residuals, spread_point_ids
+from stages.sfm.uncertainty import CovarianceError, rotation_uncertainty
 
 
 @dataclass(frozen=True)
@@ -60,6 +66,7 @@ class Thresholds:
     min_pair_consistency: float | None = 0.8
     min_focal_sensitivity: float | None = 1.1
     min_mapper_agreement: float | None = 0.9
+    max_rotation_uncertainty_deg: float | None = 1.0
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -341,6 +348,15 @@ def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_po
     return (min(off) + floor) / (base + floor)
 
 
+def rotation_uncertainty_deg(rec: pycolmap.Reconstruction, intrinsics_estimated: bool) -> float:
+    """The largest predicted RMS rotation error of a frame, degrees (:mod:`stages.sfm.uncertainty`); inf when
+    the covariance cannot be computed (a rank-deficient model is not trusted)."""
+    try:
+        return rotation_uncertainty(rec, intrinsics_estimated).worst()
+    except CovarianceError:
+        return float("inf")
+
+
 def homography_ratio(two_view: Sequence[dict]) -> float:
     """Median h_ratio over the verified pairs of the matches stage's two_view.json entries (0 when none)."""
     h = [p["h_ratio"] for p in two_view if p.get("inliers", 0) > 0]
@@ -357,12 +373,13 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("median_parallax_deg", th.min_median_parallax_deg, None),
         ("mean_reprojection_error", None, th.max_reprojection_error),
         ("pair_consistency", th.min_pair_consistency, None),
+        ("rotation_uncertainty_deg", None, th.max_rotation_uncertainty_deg),
         ("mapper_agreement", th.min_mapper_agreement, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),
     ]
     for name, lo, hi in rules:
         v = values.get(name)
-        if v is None:
+        if v is None or (lo is None and hi is None):  # not measured, or the check is off
             continue
         if (lo is not None and v < lo) or (hi is not None and v > hi) or not np.isfinite(v):
             return name, float(v)

@@ -94,6 +94,8 @@ class Config(StageConfig):
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
     min_mapper_agreement: float = 0.9  #: check: share of frame pairs whose poses agree (5 deg) across the mappers
+    max_rotation_uncertainty_deg: float = 1.0  #: check: largest predicted RMS rotation error of a frame (BA
+    #: covariance, stages.sfm.uncertainty), degrees
     cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
@@ -115,6 +117,7 @@ class Config(StageConfig):
             self.min_pair_consistency,
             self.min_focal_sensitivity,
             self.min_mapper_agreement,
+            self.max_rotation_uncertainty_deg,
         )
 
 
@@ -125,6 +128,7 @@ MAPPER_CHECKS = (
     "mean_reprojection_error",
     "distortion_ratio",
     "mapper_agreement",
+    "rotation_uncertainty_deg",
 )
 
 
@@ -193,7 +197,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 11
+    version = 12
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -460,6 +464,8 @@ class SfmStage(Stage):
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
         }
+        if th.max_rotation_uncertainty_deg is not None and chk.first_failure(values, th) is None:
+            values["rotation_uncertainty_deg"] = chk.rotation_uncertainty_deg(rec, focal_estimated)
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
         if focal_estimated and chk.first_failure(values, th) is None:

@@ -1,0 +1,139 @@
+"""The rotation-uncertainty check (stages.sfm.uncertainty): predictions against Monte Carlo errors, a loosely
+held frame, and the wrong sparse model it stops."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+
+from stages.common.geometry import relative_pose, rotation_angle_deg
+from stages.sfm import checks
+from stages.sfm.uncertainty import CovarianceError, noise_sigma, rotation_uncertainty
+
+
+def _model(n_frames: int = 8, n_points: int = 80, seed: int = 0) -> pycolmap.Reconstruction:
+    pycolmap.set_random_seed(seed)
+    o = pycolmap.SyntheticDatasetOptions()
+    o.num_rigs = 1
+    o.num_cameras_per_rig = 1
+    o.num_frames_per_rig = n_frames
+    o.num_points3D = n_points
+    o.camera_width, o.camera_height = 640, 480
+    o.camera_params = [500.0, 320.0, 240.0, 0.0]
+    o.num_points2D_without_point3D = 0
+    return pycolmap.synthesize_dataset(o)
+
+
+def _noisy_adjusted(gt: pycolmap.Reconstruction, noise_px: float, rng: np.random.Generator) -> pycolmap.Reconstruction:
+    rec = pycolmap.Reconstruction(gt)
+    for im in rec.images.values():
+        for p in im.points2D:
+            if p.has_point3D():
+                p.xy = np.asarray(p.xy) + rng.normal(scale=noise_px, size=2)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_principal_point = False
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(rec, opts)
+    return rec
+
+
+def test_predicted_rotation_error_matches_monte_carlo_errors():
+    """30 noisy copies of one synthetic model (8 frames, 80 points, 1 px), each bundle-adjusted with its
+    focal length free: every frame's predicted RMS rotation error (relative to the reference frame) is
+    within 20 % of the RMS error measured over the copies, and the noise estimate within 5 % of 1 px."""
+    gt = _model()
+    rng = np.random.default_rng(0)
+    errors: dict[int, list[float]] = {}
+    predicted: dict[int, list[float]] = {}
+    noise = []
+    for _ in range(30):
+        rec = _noisy_adjusted(gt, 1.0, rng)
+        u = rotation_uncertainty(rec, refine_intrinsics=True)
+        noise.append(u.noise_px)
+        ref = checks.cam_from_world(rec.images[u.reference])
+        ref_gt = checks.cam_from_world(gt.images[u.reference])
+        for image_id, value in u.rotation_deg.items():
+            p = relative_pose(ref, checks.cam_from_world(rec.images[image_id]))
+            g = relative_pose(ref_gt, checks.cam_from_world(gt.images[image_id]))
+            errors.setdefault(image_id, []).append(float(rotation_angle_deg(p[:, :3] @ g[:, :3].T)))
+            predicted.setdefault(image_id, []).append(value)
+    assert np.mean(noise) == pytest.approx(1.0, rel=0.05)
+    assert len(errors) == 7  # every frame but the reference
+    for image_id, errs in errors.items():
+        measured = float(np.sqrt(np.mean(np.square(errs))))
+        assert 0.05 < measured < 2.0  # a regime where the test means something
+        assert float(np.mean(predicted[image_id])) == pytest.approx(measured, rel=0.2), image_id
+
+
+def test_a_frame_held_by_few_points_is_flagged_and_the_others_are_not():
+    """Delete all but 8 of one frame's observations, those nearest the image centre: its predicted rotation error rises past the check's
+    1 degree, while the well-observed frames stay far below it; first_failure names the check."""
+    rec = _noisy_adjusted(_model(n_points=300), 0.5, np.random.default_rng(1))
+    before = rotation_uncertainty(rec).rotation_deg
+    victim = max(i for i in rec.reg_image_ids() if i in before)
+    # keep the 8 observations nearest the image centre: a frame that sees only a small patch of the scene
+    points = rec.images[victim].points2D
+    observed = [k for k, p in enumerate(points) if p.has_point3D()]
+    observed.sort(key=lambda k: float(np.linalg.norm(np.asarray(points[k].xy) - [320.0, 240.0])))
+    for k in observed[8:]:
+        rec.delete_observation(victim, k)
+    after = rotation_uncertainty(rec).rotation_deg
+    assert before[victim] < 0.3
+    assert after[victim] > 1.0 and after[victim] > 5 * before[victim]
+    others = [v for i, v in after.items() if i != victim]
+    assert max(others) < 0.3
+    value = checks.rotation_uncertainty_deg(rec, True)
+    assert value == pytest.approx(after[victim])
+    assert checks.first_failure({"rotation_uncertainty_deg": value}, checks.Thresholds()) == (
+        "rotation_uncertainty_deg",
+        value,
+    )
+    # off: the check is skipped, even for an infinite value
+    off = checks.Thresholds(max_rotation_uncertainty_deg=None)
+    assert checks.first_failure({"rotation_uncertainty_deg": float("inf")}, off) is None
+
+
+def test_noise_estimate_corrects_for_the_fit_and_unknown_covariance_is_infinite(monkeypatch):
+    rec = _noisy_adjusted(_model(n_points=300), 0.7, np.random.default_rng(2))
+    assert noise_sigma(rec) == pytest.approx(0.7, rel=0.08)
+
+    def fail(*args, **kwargs):
+        raise CovarianceError("rank-deficient")
+
+    monkeypatch.setattr(checks, "rotation_uncertainty", fail)
+    assert checks.rotation_uncertainty_deg(rec, True) == float("inf")
+    assert checks.first_failure({"rotation_uncertainty_deg": float("inf")}, checks.Thresholds())[0] == (
+        "rotation_uncertainty_deg"
+    )
+
+
+def test_sparse_model_with_one_frame_flipped_is_rejected(tmp_path: Path):
+    """static-wide, seed 1, SIFT on 2x-upsampled frames: the global mapper places frame 7 (12 points) 160 deg
+    off, and its model passes registration, reprojection, pair consistency (0.92) and mapper agreement
+    (1.0: the incremental witness did not register frame 7); sfm version 11 accepted it at AUC@3 75.0. With
+    the check off the stage still accepts it (the provocation holds); with it on, the model is rejected for
+    its rotation uncertainty (about 2 degrees for frame 7, at most 0.6 for every correct static-wide model)."""
+    from annotate.synth.writer import synth_clip
+    from test_sfm import _eval, _run
+
+    synth_clip(tmp_path / "synth", "static-wide", seed=1)
+    video = tmp_path / "synth" / "videos" / "static-wide.mp4"
+    gt_dir = tmp_path / "synth" / "gt" / "static-wide"
+    matches = {"sift_upscale_below": 640}
+
+    w_off = tmp_path / "off"
+    rows = _run(w_off, video, {"matches": matches, "sfm": {"num_threads": 1, "max_rotation_uncertainty_deg": 1e9}})
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", row["reason"]
+    m, _ = _eval(w_off, row, gt_dir)
+    assert m.auc30 < 90  # wrong, and every other check passed it
+
+    w_on = tmp_path / "on"
+    rows = _run(w_on, video, {"matches": matches, "sfm": {"num_threads": 1}})
+    (row,) = rows["sfm"]
+    assert row["status"] == "rejected"
+    assert row["failed_check"] == "rotation_uncertainty_deg" and row["failed_value"] > 1.0
+    assert row["rotation_uncertainty_deg"] == pytest.approx(row["failed_value"])
