@@ -319,6 +319,16 @@ def test_a_witness_model_may_be_incomplete_but_not_wrong():
     assert not _Attempt("global", "essential", None, 0, {}, ("registered_ratio", 0.0)).is_witness(th, 8)
 
 
+def test_witness_coverage_is_the_share_of_frames_both_models_registered():
+    gt, _, _ = _synthetic(n_frames=8)
+    assert checks.witness_coverage(gt, gt) == 1.0
+    partial = pycolmap.Reconstruction(gt)
+    for image_id in sorted(partial.reg_image_ids())[-2:]:
+        partial.deregister_frame(partial.images[image_id].frame_id)
+    assert checks.witness_coverage(gt, partial) == pytest.approx(6 / 8)
+    assert checks.witness_coverage(partial, gt) == 1.0  # every frame of the partial model is in the other
+
+
 def test_fov_and_distortion_ratio_match_their_definitions():
     cam = pycolmap.Camera(model="PINHOLE", width=1000, height=500, params=[500, 500, 500, 250])
     assert checks.fov_deg(cam) == pytest.approx(90.0, abs=1e-9)

@@ -110,30 +110,38 @@ def test_noise_estimate_corrects_for_the_fit_and_unknown_covariance_is_infinite(
     )
 
 
-def test_sparse_model_with_one_frame_flipped_is_rejected(tmp_path: Path):
+def test_sparse_model_with_one_frame_flipped_is_rejected_by_either_new_check(tmp_path: Path):
     """static-wide, seed 1, SIFT on 2x-upsampled frames: the global mapper places frame 7 (12 points) 160 deg
     off, and its model passes registration, reprojection, pair consistency (0.92) and mapper agreement
     (1.0: the incremental witness did not register frame 7); sfm version 11 accepted it at AUC@3 75.0. With
-    the check off the stage still accepts it (the provocation holds); with it on, the model is rejected for
-    its rotation uncertainty (about 2 degrees for frame 7, at most 0.6 for every correct static-wide model)."""
+    both new checks off the stage still accepts it (the provocation holds); each of them alone rejects it:
+    its rotation uncertainty (about 2 degrees for frame 7, at most 0.6 for every correct static-wide model),
+    or the witness's coverage (6 of 8 frames)."""
     from annotate.synth.writer import synth_clip
     from test_sfm import _eval, _run
 
     synth_clip(tmp_path / "synth", "static-wide", seed=1)
     video = tmp_path / "synth" / "videos" / "static-wide.mp4"
     gt_dir = tmp_path / "synth" / "gt" / "static-wide"
-    matches = {"sift_upscale_below": 640}
 
-    w_off = tmp_path / "off"
-    rows = _run(w_off, video, {"matches": matches, "sfm": {"num_threads": 1, "max_rotation_uncertainty_deg": 1e9}})
-    (row,) = rows["sfm"]
+    def run(name: str, **sfm) -> dict:
+        configs = {"matches": {"sift_upscale_below": 640}, "sfm": {"num_threads": 1, **sfm}}
+        (row,) = _run(tmp_path / name, video, configs)["sfm"]
+        return row
+
+    row = run("off", max_rotation_uncertainty_deg=1e9, min_witness_coverage=0.0)
     assert row["status"] == "ok", row["reason"]
-    m, _ = _eval(w_off, row, gt_dir)
+    m, _ = _eval(tmp_path / "off", row, gt_dir)
     assert m.auc30 < 90  # wrong, and every other check passed it
+    assert row["mapper_agreement"] >= 0.9 and row["witness_coverage"] < 0.95
 
-    w_on = tmp_path / "on"
-    rows = _run(w_on, video, {"matches": matches, "sfm": {"num_threads": 1}})
-    (row,) = rows["sfm"]
+    row = run("rotation", min_witness_coverage=0.0)
     assert row["status"] == "rejected"
     assert row["failed_check"] == "rotation_uncertainty_deg" and row["failed_value"] > 1.0
     assert row["rotation_uncertainty_deg"] == pytest.approx(row["failed_value"])
+
+    row = run("coverage", max_rotation_uncertainty_deg=1e9)
+    assert row["status"] == "rejected"
+    assert row["failed_check"] == "witness_coverage" and row["failed_value"] < 0.95
+
+    assert run("default")["status"] == "rejected"

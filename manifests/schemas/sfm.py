@@ -29,6 +29,7 @@ SFM = register_schema(
         pa.field("pair_consistency", pa.float64()),  # share of verified pairs whose two-view pose agrees with the model
         pa.field("movers", pa.bool_()),  # movers seen upstream (the other mapper cross-checks the model)
         pa.field("mapper_agreement", pa.float64()),  # pairs agreeing with the other mapper (null: not run)
+        pa.field("witness_coverage", pa.float64()),  # share of the model's frames the other mapper registered too
         pa.field("rotation_uncertainty_deg", pa.float64()),  # largest predicted RMS rotation error of a frame
         pa.field("focal_sensitivity", pa.float64()),  # error rise at a 25 % wrong focal (null: focal given)
         pa.field("refine_dropped_share", pa.float64()),  # observations the robust final refinement dropped

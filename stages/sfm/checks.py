@@ -22,6 +22,10 @@ Definitions (on the largest model; a clip has one shared camera, or one per fram
   depth, translation direction within 5 degrees). Run when a model's own witnesses are not unanimous or
   the clip has movers: the incremental and the global mapper go wrong in different ways, so two models
   that disagree mean at least one of them is wrong, and the clip cannot be trusted.
+- ``witness_coverage``: with a mapper cross-check, the share of the model's frames that the other mapper's
+  model registered too. ``mapper_agreement`` can only compare those; a frame the witness lacks is
+  unconfirmed (``static-wide`` with 2x SIFT, seed 1: the incremental witness left out frame 7, which the
+  global model had placed 160 degrees off, and agreement was 1.0).
 - ``rotation_uncertainty_deg``: the largest predicted RMS rotation error, degrees, of any registered frame
   relative to a reference frame, from the bundle adjustment's covariance at the model's noise level
   (:mod:`stages.sfm.uncertainty`); infinite when the covariance cannot be computed. High when few points
@@ -67,6 +71,7 @@ class Thresholds:
     min_focal_sensitivity: float | None = 1.1
     min_mapper_agreement: float | None = 0.9
     max_rotation_uncertainty_deg: float | None = 1.0
+    min_witness_coverage: float | None = 0.95
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -277,6 +282,14 @@ def mapper_agreement(
     return ok / total
 
 
+def witness_coverage(rec: pycolmap.Reconstruction, other: pycolmap.Reconstruction) -> float:
+    """Share of ``rec``'s registered frames that ``other`` registered too (by image name): the frames whose
+    poses :func:`mapper_agreement` could compare."""
+    mine = {im.name for im in rec.images.values() if im.has_pose}
+    theirs = {im.name for im in other.images.values() if im.has_pose}
+    return len(mine & theirs) / max(1, len(mine))
+
+
 def _median_depths(rec: pycolmap.Reconstruction) -> dict[int, float]:
     """Median z-depth (model units) of the 3D points each registered image observes."""
     per_image: dict[int, list[np.ndarray]] = {}
@@ -375,6 +388,7 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("pair_consistency", th.min_pair_consistency, None),
         ("rotation_uncertainty_deg", None, th.max_rotation_uncertainty_deg),
         ("mapper_agreement", th.min_mapper_agreement, None),
+        ("witness_coverage", th.min_witness_coverage, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),
     ]
     for name, lo, hi in rules:

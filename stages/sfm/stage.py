@@ -94,6 +94,8 @@ class Config(StageConfig):
     min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
     min_mapper_agreement: float = 0.9  #: check: share of frame pairs whose poses agree (5 deg) across the mappers
+    min_witness_coverage: float = 0.95  #: check: share of the model's frames the cross-checking mapper registered
+    #: too (a frame it lacks is unconfirmed)
     max_rotation_uncertainty_deg: float = 1.0  #: check: largest predicted RMS rotation error of a frame (BA
     #: covariance, stages.sfm.uncertainty), degrees
     cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
@@ -118,6 +120,7 @@ class Config(StageConfig):
             self.min_focal_sensitivity,
             self.min_mapper_agreement,
             self.max_rotation_uncertainty_deg,
+            self.min_witness_coverage,
         )
 
 
@@ -129,6 +132,7 @@ MAPPER_CHECKS = (
     "distortion_ratio",
     "mapper_agreement",
     "rotation_uncertainty_deg",
+    "witness_coverage",
 )
 
 
@@ -333,16 +337,25 @@ class SfmStage(Stage):
                 # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
                 other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
             for retry in range(1, cfg.cross_check_retries + 1):
-                if not due or other is None or other.is_witness(th, n):
+                if not due or other is None or self._confirms(best, other, n):
                     break
                 # the witness mapper went wrong on this RANSAC seed (KITTI at 480 px: seed 0's incremental model
-                # AUC@30 40, seeds 1-4 100): one more run on another seed before the clip is given up
+                # AUC@30 40, seeds 1-4 100), or left frames out: one more run on another seed before the clip is
+                # given up
                 again = replace(params, kind=other.mapper, seed=cfg.seed + retry)
-                log.info("%s: %s witness failed %s; seed %d", clip.clip_id, other.mapper, other.failure, again.seed)
+                log.info(
+                    "%s: %s witness failed %s (registered %d); seed %d",
+                    clip.clip_id,
+                    other.mapper,
+                    other.failure,
+                    0 if other.rec is None else other.rec.num_reg_images(),
+                    again.seed,
+                )
                 other = attempt(other.mapper, run_mapper(db, frames_dir, again, log_path))
             if best.failure is None and other is not None:
                 if other.is_witness(th, n):
                     best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
+                    best.values["witness_coverage"] = chk.witness_coverage(best.rec, other.rec)
                 elif due:
                     # nothing confirms a model that its own two-view witnesses doubt: the other mapper's model
                     # is missing or wrong (static-wide, 2x SIFT: the global model passed pair consistency at
@@ -401,6 +414,13 @@ class SfmStage(Stage):
                 **columns,
             )
         return StageResult(columns=columns)
+
+    def _confirms(self, best: _Attempt, other: _Attempt, n: int) -> bool:
+        """``other`` can confirm ``best``: it is a witness and registered enough of ``best``'s frames."""
+        th = self.config.thresholds()
+        if not other.is_witness(th, n) or best.rec is None or other.rec is None:
+            return False
+        return th.min_witness_coverage is None or chk.witness_coverage(best.rec, other.rec) >= th.min_witness_coverage
 
     def _attempt(
         self,

@@ -5,7 +5,8 @@ A model built from few, short tracks can pass every residual-based check while s
 loosely held. On sparse wide-baseline clips (``static-wide``: 60-250 points for 8 frames) models whose pair
 errors reach 1-6 degrees, or where one frame seen by 12 points sits 160 degrees off, fit their observations
 as well as the correct models do (0.1-0.15 px). What tells them apart is the curvature of the cost: the
-correct models have every frame's rotation known to 0.2-0.6 degrees RMS, those others to 2.1-2.7 degrees.
+correct models have every frame's rotation known to 0.18-0.6 degrees RMS, those others to 2.1-2.7 degrees.
+A model that is wrong but firmly held scores as low as a right one: that is for the other checks.
 
 Method (``pycolmap.estimate_ba_covariance``): the model's bundle-adjustment problem over every registered
 frame and point, intrinsics variable when they were estimated (so their uncertainty reaches the poses),
@@ -19,12 +20,12 @@ error with sigma 1 per coordinate) * sqrt(residuals / (residuals - parameters)).
 
 The value per frame is sqrt(trace) of its rotation covariance, degrees: the RMS angle of its rotation error
 relative to the reference frame. Monte Carlo check (tests/test_sfm_uncertainty.py): on a synthetic model
-with 1 px noise the prediction is within 15 % of the measured RMS error of every frame; the same held on the
-temple model (16 frames) at 0.1 px.
+with 1 px noise the prediction is within 20 % of the measured RMS error of every frame; on 15 noisy
+copies of the temple model (16 frames, 0.1 px) within 17 %.
 
 The translation direction is not included: its covariance, computed the same way, disagreed with the Monte
-Carlo spread on the temple model by orders of magnitude (a weakly fixed gauge mode), and a check that
-cannot be trusted is worse than none.
+Carlo spread on the temple model by orders of magnitude (a near-null mode of the translations; its cause
+was not found), and a check that cannot be trusted is worse than none.
 """
 
 from __future__ import annotations
