@@ -115,8 +115,8 @@ def test_sparse_model_with_one_frame_flipped_is_rejected_by_either_new_check(tmp
     off, and its model passes registration, reprojection, pair consistency (0.92) and mapper agreement
     (1.0: the incremental witness did not register frame 7); sfm version 11 accepted it at AUC@3 75.0. With
     both new checks off the stage still accepts it (the provocation holds); each of them alone rejects it:
-    its rotation uncertainty (about 2 degrees for frame 7, at most 0.6 for every correct static-wide model),
-    or the witness's coverage (6 of 8 frames)."""
+    its rotation uncertainty (the default; about 2 degrees for frame 7, at most 0.6 for every correct
+    static-wide model), or the witness's coverage (6 of 8 frames; off by default)."""
     from annotate.synth.writer import synth_clip
     from test_sfm import _eval, _run
 
@@ -135,13 +135,11 @@ def test_sparse_model_with_one_frame_flipped_is_rejected_by_either_new_check(tmp
     assert m.auc30 < 90  # wrong, and every other check passed it
     assert row["mapper_agreement"] >= 0.9 and row["witness_coverage"] < 0.95
 
-    row = run("rotation", min_witness_coverage=0.0)
+    row = run("rotation")  # the default
     assert row["status"] == "rejected"
     assert row["failed_check"] == "rotation_uncertainty_deg" and row["failed_value"] > 1.0
     assert row["rotation_uncertainty_deg"] == pytest.approx(row["failed_value"])
 
-    row = run("coverage", max_rotation_uncertainty_deg=1e9)
+    row = run("coverage", max_rotation_uncertainty_deg=1e9, min_witness_coverage=0.95)  # off by default
     assert row["status"] == "rejected"
     assert row["failed_check"] == "witness_coverage" and row["failed_value"] < 0.95
-
-    assert run("default")["status"] == "rejected"

@@ -25,7 +25,8 @@ Definitions (on the largest model; a clip has one shared camera, or one per fram
 - ``witness_coverage``: with a mapper cross-check, the share of the model's frames that the other mapper's
   model registered too. ``mapper_agreement`` can only compare those; a frame the witness lacks is
   unconfirmed (``static-wide`` with 2x SIFT, seed 1: the incremental witness left out frame 7, which the
-  global model had placed 160 degrees off, and agreement was 1.0).
+  global model had placed 160 degrees off, and agreement was 1.0). Recorded always; checked only when the
+  stage's ``min_witness_coverage`` is raised above its default 0 (see there why).
 - ``rotation_uncertainty_deg``: the largest predicted RMS rotation error, degrees, of any registered frame
   relative to a reference frame, from the bundle adjustment's covariance at the model's noise level
   (:mod:`stages.sfm.uncertainty`); infinite when the covariance cannot be computed. High when few points
@@ -71,7 +72,7 @@ class Thresholds:
     min_focal_sensitivity: float | None = 1.1
     min_mapper_agreement: float | None = 0.9
     max_rotation_uncertainty_deg: float | None = 1.0
-    min_witness_coverage: float | None = 0.95
+    min_witness_coverage: float | None = 0.0
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
