@@ -117,8 +117,9 @@ def test_sparse_model_with_one_frame_flipped_is_rejected_by_either_new_check(tmp
     both new checks off the stage still accepts it (the provocation holds); each of them alone rejects it:
     its rotation uncertainty (the default; about 2 degrees for frame 7, at most 0.6 for every correct
     static-wide model), or the witness's coverage (6 of 8 frames; off by default)."""
-    from annotate.synth.writer import synth_clip
     from test_sfm import _eval, _run
+
+    from annotate.synth.writer import synth_clip
 
     synth_clip(tmp_path / "synth", "static-wide", seed=1)
     video = tmp_path / "synth" / "videos" / "static-wide.mp4"
