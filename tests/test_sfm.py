@@ -463,6 +463,21 @@ def test_stage_reconstructs_an_orbit_accurately(synth, tmp_path):
     assert (w / row["artifact_dir"] / "colmap.log").stat().st_size > 0
 
 
+def test_one_thread_gives_the_same_model_byte_for_byte(synth, tmp_path):
+    """With sfm.num_threads = 1, two runs from scratch (ingest, matches, sfm) write identical COLMAP models;
+    with COLMAP's 2 threads they differ from run to run (README)."""
+    models = []
+    for name in ("a", "b"):
+        w = tmp_path / name
+        rows = _run(w, synth / "videos" / "static-orbit.mp4", {"sfm": {"num_threads": 1}})
+        (row,) = rows["sfm"]
+        assert row["status"] == "ok", row["reason"]
+        sparse = w / row["artifact_dir"] / "sparse"
+        models.append({f.name: f.read_bytes() for f in sorted(sparse.iterdir())})
+    assert set(models[0]) >= {"cameras.bin", "images.bin", "points3D.bin"}
+    assert models[0] == models[1]
+
+
 def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
     """static-wide (8 views over 160 deg at 320 x 240) gives few matches between frames more than two
     apart, and both pycolmap mappers produce wrong models from them. Whatever comes out, the stage may
