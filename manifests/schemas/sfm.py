@@ -31,6 +31,7 @@ SFM = register_schema(
         pa.field("mapper_agreement", pa.float64()),  # pairs agreeing with the other mapper (null: not run)
         pa.field("witness_coverage", pa.float64()),  # share of the model's frames the other mapper registered too
         pa.field("rotation_uncertainty_deg", pa.float64()),  # largest predicted RMS rotation error of a frame
+        pa.field("direction_uncertainty_deg", pa.float64()),  # same, translation direction
         pa.field("focal_sensitivity", pa.float64()),  # error rise at a 25 % wrong focal (null: focal given)
         pa.field("refine_dropped_share", pa.float64()),  # observations the robust final refinement dropped
         pa.field("failed_check", pa.string()),  # name of the first failed check (rejected rows)

@@ -27,11 +27,12 @@ Definitions (on the largest model; a clip has one shared camera, or one per fram
   unconfirmed (``static-wide`` with 2x SIFT, seed 1: the incremental witness left out frame 7, which the
   global model had placed 160 degrees off, and agreement was 1.0). Recorded always; checked only when the
   stage's ``min_witness_coverage`` is raised above its default 0 (see there why).
-- ``rotation_uncertainty_deg``: the largest predicted RMS rotation error, degrees, of any registered frame
-  relative to a reference frame, from the bundle adjustment's covariance at the model's noise level
-  (:mod:`stages.sfm.uncertainty`); infinite when the covariance cannot be computed. High when few points
-  hold a frame: sparse models that fit their observations as well as correct ones while some pose is
-  loosely held (or wrong).
+- ``rotation_uncertainty_deg``, ``direction_uncertainty_deg``: the largest predicted RMS error, degrees,
+  of any registered frame's rotation and translation direction relative to a reference frame, from the
+  bundle adjustment's covariance at the model's noise level (:mod:`stages.sfm.uncertainty`); infinite
+  when the covariance cannot be computed. High when few points hold a frame (sparse models that fit their
+  observations as well as correct ones while some pose is loosely held, or wrong), and when parts of the
+  model meet in one frame only (their relative scale is free).
 - ``focal_sensitivity``: how much the data pins the focal length down. The model is bundle-adjusted with
   the focal length held at f / k, f and k f (k = 1.25; poses, points and distortion free) and the value
   is min(median reprojection error at f / k, at k f) / median error at f. About 1 when a 25 % wrong focal
@@ -54,7 +55,7 @@ from stages.common.geometry import angle_between_deg, relative_pose, rotation_an
 from stages.common.threads import thread_map
 from stages.common.usac import find_essential
 from stages.sfm.refine import observation_residuals, spread_point_ids
-from stages.sfm.uncertainty import CovarianceError, rotation_uncertainty
+from stages.sfm.uncertainty import CovarianceError, pose_uncertainty
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class Thresholds:
     min_focal_sensitivity: float | None = 1.1
     min_mapper_agreement: float | None = 0.9
     max_rotation_uncertainty_deg: float | None = 1.0
+    max_direction_uncertainty_deg: float | None = 1.0
     min_witness_coverage: float | None = 0.0
 
 
@@ -362,13 +364,15 @@ def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_po
     return (min(off) + floor) / (base + floor)
 
 
-def rotation_uncertainty_deg(rec: pycolmap.Reconstruction, intrinsics_estimated: bool) -> float:
-    """The largest predicted RMS rotation error of a frame, degrees (:mod:`stages.sfm.uncertainty`); inf when
-    the covariance cannot be computed (a rank-deficient model is not trusted)."""
+def pose_uncertainty_deg(rec: pycolmap.Reconstruction, intrinsics_estimated: bool) -> tuple[float, float]:
+    """The largest predicted RMS rotation error and translation-direction error of a frame, degrees
+    (:mod:`stages.sfm.uncertainty`); both inf when the covariance cannot be computed (a rank-deficient model
+    is not trusted)."""
     try:
-        return rotation_uncertainty(rec, intrinsics_estimated).worst()
+        u = pose_uncertainty(rec, intrinsics_estimated)
     except CovarianceError:
-        return float("inf")
+        return float("inf"), float("inf")
+    return u.worst_rotation(), u.worst_direction()
 
 
 def homography_ratio(two_view: Sequence[dict]) -> float:
@@ -388,6 +392,7 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("mean_reprojection_error", None, th.max_reprojection_error),
         ("pair_consistency", th.min_pair_consistency, None),
         ("rotation_uncertainty_deg", None, th.max_rotation_uncertainty_deg),
+        ("direction_uncertainty_deg", None, th.max_direction_uncertainty_deg),
         ("mapper_agreement", th.min_mapper_agreement, None),
         ("witness_coverage", th.min_witness_coverage, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),

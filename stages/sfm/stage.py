@@ -99,6 +99,8 @@ class Config(StageConfig):
     #: witness registers 4-6 of the 8 frames of right models (AUC@3 100), and 0.95 rejected all three
     max_rotation_uncertainty_deg: float = 1.0  #: check: largest predicted RMS rotation error of a frame (BA
     #: covariance, stages.sfm.uncertainty), degrees
+    max_direction_uncertainty_deg: float = 1.0  #: check: largest predicted RMS translation-direction error of a
+    #: frame, degrees
     cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
@@ -110,18 +112,19 @@ class Config(StageConfig):
 
     def thresholds(self) -> chk.Thresholds:
         return chk.Thresholds(
-            self.min_registered_ratio,
-            self.min_fov_deg,
-            self.max_fov_deg,
-            self.max_distortion_ratio,
-            self.max_homography_ratio,
-            self.min_median_parallax_deg,
-            self.max_reprojection_error,
-            self.min_pair_consistency,
-            self.min_focal_sensitivity,
-            self.min_mapper_agreement,
-            self.max_rotation_uncertainty_deg,
-            self.min_witness_coverage,
+            min_registered_ratio=self.min_registered_ratio,
+            min_fov_deg=self.min_fov_deg,
+            max_fov_deg=self.max_fov_deg,
+            max_distortion_ratio=self.max_distortion_ratio,
+            max_homography_ratio=self.max_homography_ratio,
+            min_median_parallax_deg=self.min_median_parallax_deg,
+            max_reprojection_error=self.max_reprojection_error,
+            min_pair_consistency=self.min_pair_consistency,
+            min_focal_sensitivity=self.min_focal_sensitivity,
+            min_mapper_agreement=self.min_mapper_agreement,
+            max_rotation_uncertainty_deg=self.max_rotation_uncertainty_deg,
+            max_direction_uncertainty_deg=self.max_direction_uncertainty_deg,
+            min_witness_coverage=self.min_witness_coverage,
         )
 
 
@@ -133,6 +136,7 @@ MAPPER_CHECKS = (
     "distortion_ratio",
     "mapper_agreement",
     "rotation_uncertainty_deg",
+    "direction_uncertainty_deg",
     "witness_coverage",
 )
 
@@ -485,8 +489,11 @@ class SfmStage(Stage):
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
         }
-        if th.max_rotation_uncertainty_deg is not None and chk.first_failure(values, th) is None:
-            values["rotation_uncertainty_deg"] = chk.rotation_uncertainty_deg(rec, focal_estimated)
+        wanted = th.max_rotation_uncertainty_deg is not None or th.max_direction_uncertainty_deg is not None
+        if wanted and chk.first_failure(values, th) is None:
+            rotation, direction = chk.pose_uncertainty_deg(rec, focal_estimated)
+            values["rotation_uncertainty_deg"] = rotation
+            values["direction_uncertainty_deg"] = direction
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
         if focal_estimated and chk.first_failure(values, th) is None:

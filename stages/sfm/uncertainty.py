@@ -1,32 +1,37 @@
-"""How well a reconstruction's data pin its camera rotations down: the predicted RMS rotation error of each
-frame, from the bundle adjustment's covariance.
+"""How well a reconstruction's data pin each camera pose down: the predicted RMS errors of every frame's
+rotation and translation direction, from the bundle adjustment's covariance.
 
 A model built from few, short tracks can pass every residual-based check while some of its poses are only
-loosely held. On sparse wide-baseline clips (``static-wide``: 60-250 points for 8 frames) models whose pair
+loosely held. On sparse wide-baseline clips (``static-wide``: 60-430 points for 8 frames) models whose pair
 errors reach 1-6 degrees, or where one frame seen by 12 points sits 160 degrees off, fit their observations
 as well as the correct models do (0.1-0.15 px). What tells them apart is the curvature of the cost: the
-correct models have every frame's rotation known to 0.18-0.6 degrees RMS, those others to 2.1-2.7 degrees.
-A model that is wrong but firmly held scores as low as a right one: that is for the other checks.
+correct models have every frame's rotation known to 0.18-0.6 degrees RMS and its translation direction to
+0.1-0.4, those others 2.1-2.7 and 1.6-2.4. A model made of two parts that meet in one frame has no
+determined relative scale (scaling one part about that frame's centre changes no reprojection): the temple
+ring's model is one, with cross-part pairs up to 13 degrees off, and its direction value is 547 degrees. A
+model that is wrong but firmly held scores as low as a right one: that is for the other checks.
 
 Method (``pycolmap.estimate_ba_covariance``): the model's bundle-adjustment problem over every registered
 frame and point, intrinsics variable when they were estimated (so their uncertainty reaches the poses),
 with COLMAP's two-camera gauge: one frame's pose is constant (the reference) and one translation
-coordinate of a second frame fixes the scale. The points are eliminated by the Schur complement; the
-poses' covariance (tangent space, rotation first) is the inverse of the reduced camera matrix times the
-noise variance. Ceres's quaternion tangent is half the rotation angle, so the rotation vector's covariance
-is 4 times the tangent block's. The noise level is estimated robustly and corrected for the degrees of
-freedom the fit used: sigma = median reprojection error / sqrt(2 ln 2) (the median norm of a 2-D Gaussian
-error with sigma 1 per coordinate) * sqrt(residuals / (residuals - parameters)).
+coordinate of a second frame fixes the scale (the one along which that frame's centre lies farthest from
+the reference's, in the reference's camera axes; its row and column are restored as zeros). The points
+are eliminated by the Schur complement; the poses' covariance (tangent space: rotation, then the
+camera-from-world translation) is the inverse of the reduced camera matrix times the noise variance.
+Ceres's quaternion tangent is half the rotation angle, so the rotation vector is twice the tangent. The
+noise level is estimated robustly and corrected for the degrees of freedom the fit used: sigma = median
+reprojection error / sqrt(2 ln 2) (the median norm of a 2-D Gaussian error with sigma 1 per coordinate)
+* sqrt(residuals / (residuals - parameters)).
 
-The value per frame is sqrt(trace) of its rotation covariance, degrees: the RMS angle of its rotation error
-relative to the reference frame. Monte Carlo check (tests/test_sfm_uncertainty.py): on a synthetic model
-with 1 px noise the prediction is within 20 % of the measured RMS error of every frame; on 15 noisy
-copies of the temple model (16 frames, 0.1 px) within 17 %.
-
-The translation direction is not included: its covariance, computed the same way, disagreed with the Monte
-Carlo spread on the temple model by orders of magnitude (a near-null mode of the translations; its cause
-was not found), and a check that cannot be trusted is worse than none.
-"""
+Per frame, relative to the reference: the rotation value is sqrt(trace) of the rotation vector's
+covariance, the RMS angle of the rotation error; the direction value, for frames whose centre lies at
+least ``min_baseline`` (a share of the median point depth) from the reference's, is the RMS spread of the
+camera centre perpendicular to the baseline, over the baseline's length (the centre's covariance is
+propagated from the pose's: d(centre) = -R^T [t]x w - R^T dt). Both in degrees. Monte Carlo check
+(tests/test_sfm_uncertainty.py): on 30 noisy copies of a synthetic model with 1 px noise, both predictions
+are within 20 % of the measured RMS errors of every frame. A Monte Carlo run cannot see an exact null
+mode (a bundle adjustment started at the truth has no gradient along it), which is why 15 copies of the
+temple model showed directions within 0.2 degrees."""
 
 from __future__ import annotations
 
@@ -46,18 +51,24 @@ class CovarianceError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class RotationUncertainty:
-    """``rotation_deg[image_id]``: predicted RMS rotation error, degrees, of each registered frame relative to
-    the reference frame ``reference`` (which has none); ``noise_px``: the estimated observation noise, pixels
-    per coordinate."""
+class PoseUncertainty:
+    """Predicted RMS errors, degrees, of each registered frame relative to the reference frame ``reference``
+    (which has none): ``rotation_deg[image_id]``; ``direction_deg[image_id]`` of the translation direction
+    (absent for frames whose centre lies too close to the reference's). ``noise_px``: the estimated
+    observation noise, pixels per coordinate."""
 
     reference: int
     noise_px: float
     rotation_deg: dict[int, float]
+    direction_deg: dict[int, float]
 
-    def worst(self) -> float:
-        """The largest value of any frame, degrees (0 for a model of one frame)."""
+    def worst_rotation(self) -> float:
+        """The largest rotation value of any frame, degrees (0 for a model of one frame)."""
         return max([*self.rotation_deg.values(), 0.0])
+
+    def worst_direction(self) -> float:
+        """The largest direction value of any frame, degrees (0 when no frame has one)."""
+        return max([*self.direction_deg.values(), 0.0])
 
 
 def noise_sigma(rec: pycolmap.Reconstruction) -> float:
@@ -72,11 +83,31 @@ def noise_sigma(rec: pycolmap.Reconstruction) -> float:
     return float(np.median(errors)) / _RAYLEIGH_MEDIAN * float(dof)
 
 
-def rotation_uncertainty(rec: pycolmap.Reconstruction, refine_intrinsics: bool = True) -> RotationUncertainty:
-    """Rotation uncertainty of every registered frame of ``rec``, which is not changed (the covariance is
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _median_depth(rec: pycolmap.Reconstruction) -> float:
+    """Median z-depth (model units) over every observation of every registered frame (1 when none)."""
+    depths = []
+    for image_id in rec.reg_image_ids():
+        im = rec.images[image_id]
+        ids = [p.point3D_id for p in im.points2D if p.has_point3D()]
+        if ids:
+            pose = np.asarray(im.cam_from_world().matrix())
+            xyz = np.array([rec.points3D[i].xyz for i in ids])
+            depths.append(xyz @ pose[2, :3] + pose[2, 3])
+    return float(np.median(np.concatenate(depths))) if depths else 1.0
+
+
+def pose_uncertainty(
+    rec: pycolmap.Reconstruction, refine_intrinsics: bool = True, min_baseline: float = 0.05
+) -> PoseUncertainty:
+    """Pose uncertainty of every registered frame of ``rec``, which is not changed (the covariance is
     evaluated at its current parameters; nothing is optimised). ``refine_intrinsics``: focal length and extra
-    parameters are variables (estimated intrinsics), else constant (a given calibration). Raises
-    :class:`CovarianceError` when the covariance cannot be computed."""
+    parameters are variables (estimated intrinsics), else constant (a given calibration). ``min_baseline``:
+    share of the median point depth under which a frame's centre is too close to the reference's for a
+    translation direction. Raises :class:`CovarianceError` when the covariance cannot be computed."""
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
@@ -96,11 +127,36 @@ def rotation_uncertainty(rec: pycolmap.Reconstruction, refine_intrinsics: bool =
     constant = [i for i, b in blocks.items() if b is None]
     if len(constant) != 1:
         raise CovarianceError(f"expected one constant reference pose, found {len(constant)}")
+    ref = constant[0]
+    ref_pose = np.asarray(rec.images[ref].cam_from_world().matrix())
+    ref_centre = np.asarray(rec.images[ref].projection_center())
+    min_dist = min_baseline * _median_depth(rec)
     variance = noise_sigma(rec) ** 2
-    rotation = {}
+    rotation, direction = {}, {}
     for image_id, block in blocks.items():
         if block is None:
             continue
-        rot = 4.0 * variance * np.asarray(block, dtype=np.float64)[:3, :3]  # rotation vector = 2 x tangent
-        rotation[image_id] = float(np.degrees(np.sqrt(max(float(np.trace(rot)), 0.0))))
-    return RotationUncertainty(constant[0], float(np.sqrt(variance)), rotation)
+        c = variance * np.asarray(block, dtype=np.float64)
+        centre = np.asarray(rec.images[image_id].projection_center())
+        baseline = centre - ref_centre
+        if c.shape[0] == 5:
+            # the scale-fixing frame: COLMAP holds constant the translation coordinate along which the frame's
+            # centre lies farthest from the reference's, in the reference's camera axes
+            k = 3 + int(np.argmax(np.abs(ref_pose[:, :3] @ baseline)))
+            c = np.insert(np.insert(c, k, 0.0, axis=0), k, 0.0, axis=1)
+        scale = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])  # Ceres's quaternion tangent: half the rotation vector
+        c = c * np.outer(scale, scale)
+        rotation[image_id] = float(np.degrees(np.sqrt(max(float(np.trace(c[:3, :3])), 0.0))))
+        length = float(np.linalg.norm(baseline))
+        if length < min_dist:
+            continue
+        # centre = -R^T t; with R' = exp([w]x) R and t' = t + dt: d(centre) = -R^T [t]x w - R^T dt
+        pose = np.asarray(rec.images[image_id].cam_from_world().matrix())
+        r, t = pose[:, :3], pose[:, 3]
+        jac = -np.hstack([r.T @ _skew(t), r.T])
+        c_centre = jac @ c @ jac.T
+        u = baseline / length
+        perp = np.eye(3) - np.outer(u, u)
+        spread = float(np.trace(perp @ c_centre @ perp))
+        direction[image_id] = float(np.degrees(np.sqrt(max(spread, 0.0)) / length))
+    return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction)
