@@ -8,8 +8,9 @@ as well as the correct models do (0.1-0.15 px). What tells them apart is the cur
 correct models have every frame's rotation known to 0.18-0.6 degrees RMS and its translation direction to
 0.1-0.4, those others 2.1-2.7 and 1.6-2.4. A model made of two parts that meet in one frame has no
 determined relative scale (scaling one part about that frame's centre changes no reprojection): the temple
-ring's model is one, with cross-part pairs up to 13 degrees off, and its direction value is 547 degrees. A
-model that is wrong but firmly held scores as low as a right one: that is for the other checks.
+ring's model at 480 x 360 is one, with cross-part pairs up to 13 degrees off, and its direction value is
+547 degrees (at full size its model is connected: 0.05). A model that is wrong but firmly held scores as
+low as a right one: that is for the other checks.
 
 Method (``pycolmap.estimate_ba_covariance``): the model's bundle-adjustment problem over every registered
 frame and point, intrinsics variable when they were estimated (so their uncertainty reaches the poses),
