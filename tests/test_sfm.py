@@ -541,6 +541,8 @@ def test_reference_intrinsics_and_poses_without_refinement_reproduce_the_referen
     gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
     assert np.allclose(pred.intrinsics[0], gt_k, atol=1e-6)
     assert row["mean_reprojection_error"] < 1.0
+    # poses kept as given are not the data's: their uncertainty under the data is not measured
+    assert row["rotation_uncertainty_deg"] is None and row["direction_uncertainty_deg"] is None
 
 
 def _middlebury_pair(gt_dir: Path, folder: Path, a: int, b: int, shift: int) -> Scene:

@@ -442,12 +442,12 @@ class SfmStage(Stage):
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
         cfg = self.config
+        poses_kept = not cfg.refine and init.startswith("feed-forward")  # an initialiser's poses, kept as given
         with colmap_log(log_path):  # the refinement's and focal-sensitivity's bundle adjustments log through glog
             report = refine(
                 rec,
                 RefineParams(
-                    # initialiser poses kept as given (sfm.refine = false) are not adjusted here either
-                    cfg.refine_rounds if cfg.refine or not init.startswith("feed-forward") else 0,
+                    0 if poses_kept else cfg.refine_rounds,  # kept poses are not adjusted here either
                     cfg.refine_filter_factor,
                     cfg.refine_loss_factor,
                     cfg.refine_min_filter_px,
@@ -456,7 +456,7 @@ class SfmStage(Stage):
                 ),
             )
             log.debug("%s model refined: %s", mapper, report)
-            values = self._measure(rec, n, image_ids, data, focal_estimated)
+            values = self._measure(rec, n, image_ids, data, focal_estimated, poses_estimated=not poses_kept)
         values["refine_dropped_share"] = report.n_dropped / max(1, report.n_observations)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
@@ -467,7 +467,11 @@ class SfmStage(Stage):
         image_ids: list[int],
         data: Any,
         focal_estimated: bool,
+        poses_estimated: bool = True,
     ) -> dict[str, float]:
+        """The check values of ``rec``. ``poses_estimated``: false for an initialiser's poses kept as given
+        (``sfm.refine = false``): the data did not make them, so their uncertainty under the data says
+        nothing about them and is not measured."""
         cams = chk.registered_cameras(rec)
         th = self.config.thresholds()
         witnesses = chk.pair_witnesses(
@@ -490,7 +494,7 @@ class SfmStage(Stage):
             "pair_consistency": consistency,
         }
         wanted = th.max_rotation_uncertainty_deg is not None or th.max_direction_uncertainty_deg is not None
-        if wanted and chk.first_failure(values, th) is None:
+        if wanted and poses_estimated and chk.first_failure(values, th) is None:
             rotation, direction = chk.pose_uncertainty_deg(rec, focal_estimated)
             values["rotation_uncertainty_deg"] = rotation
             values["direction_uncertainty_deg"] = direction
