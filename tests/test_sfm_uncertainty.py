@@ -15,16 +15,10 @@ from stages.sfm.uncertainty import CovarianceError, noise_sigma, pose_uncertaint
 
 
 def _model(n_frames: int = 8, n_points: int = 80, seed: int = 0) -> pycolmap.Reconstruction:
-    pycolmap.set_random_seed(seed)
-    o = pycolmap.SyntheticDatasetOptions()
-    o.num_rigs = 1
-    o.num_cameras_per_rig = 1
-    o.num_frames_per_rig = n_frames
-    o.num_points3D = n_points
-    o.camera_width, o.camera_height = 640, 480
-    o.camera_params = [500.0, 320.0, 240.0, 0.0]
-    o.num_points2D_without_point3D = 0
-    return pycolmap.synthesize_dataset(o)
+    """A pycolmap-synthesised model (640 x 480, f = 500 px, k1 = 0.02), exact observations."""
+    from test_sfm import _synthetic
+
+    return _synthetic(n_frames=n_frames, n_points=n_points, seed=seed)[0]
 
 
 def _noisy_adjusted(gt: pycolmap.Reconstruction, noise_px: float, rng: np.random.Generator) -> pycolmap.Reconstruction:
