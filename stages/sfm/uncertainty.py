@@ -34,9 +34,10 @@ are within 20 % of the measured RMS errors of every frame. A Monte Carlo run can
 mode (a bundle adjustment started at the truth has no gradient along it), which is why 15 copies of the
 temple model showed directions within 0.2 degrees.
 
-Cost: 0.01-0.24 s per model on the benchmark clips (8-51 frames). The reduced camera matrix is dense, 6 N
-x 6 N for N frames, so the time grows with N^3: fine at ingest's default cap of 64 frames, to be
-measured before clips of thousands of frames."""
+Cost: 0.01-0.24 s per model on the benchmark clips (8-51 frames, tracks of 3-6 frames). It grows with the
+frames and with the track lengths: on synthetic models where every point is seen in every frame, 64
+frames and 2,000 points took 2.2 s, 200 frames and 3,000 points 33 s (the reduced camera matrix is a
+dense 6 N x 6 N). Ingest caps clips at 64 frames by default."""
 
 from __future__ import annotations
 
