@@ -183,6 +183,7 @@ def test_sparse_model_with_one_frame_flipped_is_rejected_by_each_new_check(tmp_p
     assert row["status"] == "rejected"
     assert row["failed_check"] == "rotation_uncertainty_deg" and row["failed_value"] > 1.0
     assert row["rotation_uncertainty_deg"] == pytest.approx(row["failed_value"])
+    assert "loosely held" in row["reason"]  # what the user can do about it
 
     row = run("direction", max_rotation_uncertainty_deg=1e9)
     assert row["status"] == "rejected"

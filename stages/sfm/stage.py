@@ -142,7 +142,13 @@ MAPPER_CHECKS = (
 
 
 #: What a user can do about a rejection, appended to its reason.
+_UNCERTAIN = (
+    " (some frame's pose is loosely held by the data: few points see it, or parts of the model meet in one"
+    " frame only; more overlap between frames, or frames at a higher resolution, give more points)"
+)
 _HINTS = {
+    "rotation_uncertainty_deg": _UNCERTAIN,
+    "direction_uncertainty_deg": _UNCERTAIN,
     "focal_sensitivity": (
         " (the frames do not determine the focal length, as under straight-ahead motion or in a stereo pair:"
         " give the clip's"
