@@ -192,8 +192,13 @@ def colmap_cli(
     t = time.perf_counter()
     from stages.common.colmap_logs import child_env
 
+    # Debian's colmap 3.8 mapper still writes glog files despite GLOG_logtostderr (its Ceres INFO lines):
+    # they go into this clip's temporary folder, not /tmp
+    log_dir = tmp / "cli-glog"
+    log_dir.mkdir()
+    env = {**child_env(), "GLOG_log_dir": str(log_dir), "QT_QPA_PLATFORM": "offscreen"}
     for c in cmds:  # a mapper that finds no model exits non-zero: that is a result (nothing registered)
-        done = subprocess.run(c, check=False, capture_output=True, env={**child_env(), "QT_QPA_PLATFORM": "offscreen"})
+        done = subprocess.run(c, check=False, capture_output=True, env=env)
         if done.returncode != 0:
             break
     secs = time.perf_counter() - t
