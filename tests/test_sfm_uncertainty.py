@@ -95,15 +95,13 @@ def test_a_frame_held_by_few_points_is_flagged_and_the_others_are_not():
     assert checks.first_failure({"rotation_uncertainty_deg": float("inf")}, off) is None
 
 
-def _split(rec: pycolmap.Reconstruction, bridges: int) -> tuple[set[int], set[int]]:
+def _split(rec: pycolmap.Reconstruction) -> None:
     """Split ``rec`` into frames {1..4} and {4..8} that share only frame 4: each point keeps the observations
-    of one group, except ``bridges`` points that keep their whole track (seen across the groups)."""
+    of one group (points left with fewer than two are deleted)."""
     ids = sorted(rec.reg_image_ids())
     first, second = set(ids[:4]), set(ids[3:])
     doomed = []
     for k, point_id in enumerate(sorted(rec.points3D)):
-        if k < bridges:
-            continue
         drop = second - first if k % 2 else first - second
         track = [(e.image_id, e.point2D_idx) for e in rec.points3D[point_id].track.elements]
         gone = [obs for obs in track if obs[0] in drop]
@@ -113,7 +111,6 @@ def _split(rec: pycolmap.Reconstruction, bridges: int) -> tuple[set[int], set[in
             rec.delete_point3D(point_id)
     for image_id, idx in doomed:
         rec.delete_observation(image_id, idx)
-    return first, second
 
 
 def test_two_groups_joined_through_one_frame_are_not_trusted():
@@ -125,7 +122,7 @@ def test_two_groups_joined_through_one_frame_are_not_trusted():
     base = _noisy_adjusted(_model(n_points=400), 0.5, np.random.default_rng(3))
     assert max(checks.pose_uncertainty_deg(base, True)) < 0.3
     rec = pycolmap.Reconstruction(base)
-    _split(rec, bridges=0)
+    _split(rec)
     with pytest.raises(CovarianceError):
         pose_uncertainty(rec)
     rotation, direction = checks.pose_uncertainty_deg(rec, True)

@@ -50,6 +50,8 @@ from stages.sfm.refine import observation_residuals
 
 #: median of the norm of a 2-D isotropic Gaussian with unit sigma per coordinate: sqrt(2 ln 2)
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+#: tangent -> (rotation vector, translation): Ceres's quaternion tangent is half the rotation vector
+_TANGENT_SCALE = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])
 
 
 class CovarianceError(RuntimeError):
@@ -150,8 +152,7 @@ def pose_uncertainty(
             # centre lies farthest from the reference's, in the reference's camera axes
             k = 3 + int(np.argmax(np.abs(ref_pose[:, :3] @ baseline)))
             c = np.insert(np.insert(c, k, 0.0, axis=0), k, 0.0, axis=1)
-        scale = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])  # Ceres's quaternion tangent: half the rotation vector
-        c = c * np.outer(scale, scale)
+        c = c * np.outer(_TANGENT_SCALE, _TANGENT_SCALE)
         rotation[image_id] = float(np.degrees(np.sqrt(max(float(np.trace(c[:3, :3])), 0.0))))
         length = float(np.linalg.norm(baseline))
         if length < min_dist:
