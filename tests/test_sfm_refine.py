@@ -154,3 +154,40 @@ def test_a_frame_registered_on_few_clean_observations_keeps_its_pose():
     report = refine(rec, RefineParams(min_frame_observations=15))
     assert report.n_deregistered == 0 and rec.images[few].has_pose
     assert rec.images[few].num_points3D >= 9
+
+
+def _state(rec: pycolmap.Reconstruction) -> np.ndarray:
+    """Every pose, camera parameter and point position of ``rec``, in id order, as one vector."""
+    poses = [np.ravel(rec.images[i].cam_from_world().matrix()) for i in sorted(rec.reg_image_ids())]
+    cams = [np.asarray(c.params) for _, c in sorted(rec.cameras.items())]
+    points = [rec.points3D[p].xyz for p in sorted(rec.point3D_ids())]
+    return np.concatenate([*poses, *cams, *points])
+
+
+def test_one_thread_refines_and_measures_bit_for_bit_alike():
+    """Above 50,000 residuals Ceres runs multi-threaded, and two threads sum the reduced camera system in a
+    varying order (fox's models differed between runs of the same matches, although the mapper ran on one
+    thread, because these adjustments took Ceres's default of every core). On one thread, two runs of the
+    refinement, the focal-sensitivity check and the pose uncertainty give identical bits."""
+    pycolmap.set_random_seed(0)
+    o = pycolmap.SyntheticDatasetOptions()
+    o.num_rigs, o.num_cameras_per_rig, o.num_frames_per_rig = 1, 1, 12
+    o.num_points3D = 2500
+    o.camera_width, o.camera_height = 640, 480
+    o.camera_params = [TRUE_F, 320.0, 240.0, 0.0]
+    o.num_points2D_without_point3D = 0
+    base = pycolmap.synthesize_dataset(o)
+    _corrupt(base, noise_px=0.3, share=0.04, shift_px=2.5)
+    assert 2 * base.compute_num_observations() > 50_000  # the multi-threaded regime
+    runs = []
+    for _ in range(2):
+        rec = pycolmap.Reconstruction(base)
+        refine(rec, RefineParams(num_threads=1))
+        values = (
+            checks.focal_sensitivity(rec, num_threads=1),
+            *checks.pose_uncertainty_deg(rec, True, num_threads=1),
+        )
+        runs.append((_state(rec), values))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    assert runs[0][1][0] > 1.5  # a determined focal length: the adjustments did run

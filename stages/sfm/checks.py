@@ -315,13 +315,14 @@ def observation_errors(rec: pycolmap.Reconstruction) -> np.ndarray:
 
 
 def _adjusted_with_focal(
-    rec: pycolmap.Reconstruction, factor: float, function_tolerance: float = 1e-4
+    rec: pycolmap.Reconstruction, factor: float, function_tolerance: float = 1e-4, num_threads: int = 1
 ) -> pycolmap.Reconstruction:
     """A copy of ``rec`` bundle-adjusted with every camera's focal length(s) scaled by ``factor`` and
     held fixed (principal point fixed; poses, points and distortion refined). ``function_tolerance``:
     Ceres's relative cost decrease at which it stops; 1e-4 instead of COLMAP's 0 moved the statistic by
     under 0.5 % on the SfM benchmark's models (static-wide 1.732 -> 1.713, KITTI 1.0004 -> 0.9993) and took
-    static-orbit's three adjustments from 0.51 to 0.19 s."""
+    static-orbit's three adjustments from 0.51 to 0.19 s. ``num_threads``: Ceres threads (one is
+    bit-reproducible; :class:`stages.sfm.refine.RefineParams`)."""
     out = pycolmap.Reconstruction(rec)
     for cam in out.cameras.values():
         params = np.array(cam.params, dtype=np.float64)
@@ -333,6 +334,7 @@ def _adjusted_with_focal(
     opts.refine_extra_params = True
     opts.print_summary = False
     opts.ceres.solver_options.function_tolerance = function_tolerance
+    opts.ceres.solver_options.num_threads = num_threads
     pycolmap.bundle_adjustment(out, opts)
     return out
 
@@ -350,7 +352,9 @@ def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Recons
     return out
 
 
-def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 1000) -> float:
+def focal_sensitivity(
+    rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 1000, num_threads: int = 1
+) -> float:
     """min(median error at f / factor, at factor x f) / median error at f; see the module doc.
 
     The three bundle adjustments run on at most ``max_points`` of the model's points, evenly spaced by
@@ -359,17 +363,22 @@ def focal_sensitivity(rec: pycolmap.Reconstruction, factor: float = 1.25, max_po
     0.998, dynamic-people 1.135 vs 1.153) in a third to a quarter of the time (fox 1.21 -> 0.33 s)."""
     floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
     rec = subsampled(rec, max_points)
-    base = float(np.median(observation_errors(_adjusted_with_focal(rec, 1.0))))
-    off = [float(np.median(observation_errors(_adjusted_with_focal(rec, k)))) for k in (1 / factor, factor)]
+    def median_at(k: float) -> float:
+        return float(np.median(observation_errors(_adjusted_with_focal(rec, k, num_threads=num_threads))))
+
+    base = median_at(1.0)
+    off = [median_at(k) for k in (1 / factor, factor)]
     return (min(off) + floor) / (base + floor)
 
 
-def pose_uncertainty_deg(rec: pycolmap.Reconstruction, intrinsics_estimated: bool) -> tuple[float, float]:
+def pose_uncertainty_deg(
+    rec: pycolmap.Reconstruction, intrinsics_estimated: bool, num_threads: int = 1
+) -> tuple[float, float]:
     """The largest predicted RMS rotation error and translation-direction error of a frame, degrees
     (:mod:`stages.sfm.uncertainty`); both inf when the covariance cannot be computed (a rank-deficient model
     is not trusted)."""
     try:
-        u = pose_uncertainty(rec, intrinsics_estimated)
+        u = pose_uncertainty(rec, intrinsics_estimated, num_threads=num_threads)
     except CovarianceError:
         return float("inf"), float("inf")
     return u.worst_rotation(), u.worst_direction()

@@ -59,6 +59,7 @@ def reconstruct_from_poses(
                 ba.refine_focal_length = params.refine_intrinsics
                 ba.refine_extra_params = params.refine_intrinsics
                 ba.refine_principal_point = False
+                ba.ceres.solver_options.num_threads = params.num_threads  # Ceres's default: every core
                 pycolmap.bundle_adjustment(rec, ba)
         except Exception as exc:
             raise MapperError(f"triangulation from given poses failed: {exc}") from exc

@@ -35,7 +35,9 @@ class RefineParams:
     and distortion are free (false with known intrinsics); ``refine_principal_point`` likewise.
     ``function_tolerance``: Ceres stops when a step lowers the cost by less than this share; 1e-4 instead
     of 1e-5 halved fox's two adjustments (2.4 -> 1.3 s) and moved its focal length by 0.01 px, the medians
-    not at all."""
+    not at all. ``num_threads``: Ceres threads of the adjustments. Ceres's own default uses every core of
+    the machine, and above 50,000 residuals (fox) two threads sum the reduced camera system in a varying
+    order, so that two runs differ in the last bits; one thread is bit-reproducible."""
 
     rounds: int = 2
     filter_factor: float = 6.0
@@ -49,6 +51,7 @@ class RefineParams:
     scale_points: int = 1000
     refine_intrinsics: bool = True
     refine_principal_point: bool = False
+    num_threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,7 @@ def refine(rec: pycolmap.Reconstruction, p: RefineParams) -> RefineReport:
         opts.ceres.loss_function_scale = max(p.loss_factor * s, p.min_loss_px)
         opts.ceres.solver_options.function_tolerance = p.function_tolerance
         opts.ceres.solver_options.max_num_iterations = p.max_iterations
+        opts.ceres.solver_options.num_threads = p.num_threads
         pycolmap.bundle_adjustment(rec, opts)
         s = median_error(rec, p.scale_points)[0]
     return RefineReport(n_obs, scale, n_dropped, n_dereg, s)

@@ -459,6 +459,7 @@ class SfmStage(Stage):
                     cfg.refine_min_filter_px,
                     refine_intrinsics=focal_estimated,
                     refine_principal_point=cfg.refine_principal_point,
+                    num_threads=cfg.num_threads,
                 ),
             )
             log.debug("%s model refined: %s", mapper, report)
@@ -501,11 +502,11 @@ class SfmStage(Stage):
         }
         wanted = th.max_rotation_uncertainty_deg is not None or th.max_direction_uncertainty_deg is not None
         if wanted and poses_estimated and chk.first_failure(values, th) is None:
-            rotation, direction = chk.pose_uncertainty_deg(rec, focal_estimated)
+            rotation, direction = chk.pose_uncertainty_deg(rec, focal_estimated, self.config.num_threads)
             values["rotation_uncertainty_deg"] = rotation
             values["direction_uncertainty_deg"] = direction
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
         if focal_estimated and chk.first_failure(values, th) is None:
-            values["focal_sensitivity"] = chk.focal_sensitivity(rec)
+            values["focal_sensitivity"] = chk.focal_sensitivity(rec, num_threads=self.config.num_threads)
         return values

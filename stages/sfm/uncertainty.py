@@ -109,13 +109,14 @@ def _median_depth(rec: pycolmap.Reconstruction) -> float:
 
 
 def pose_uncertainty(
-    rec: pycolmap.Reconstruction, refine_intrinsics: bool = True, min_baseline: float = 0.05
+    rec: pycolmap.Reconstruction, refine_intrinsics: bool = True, min_baseline: float = 0.05, num_threads: int = 1
 ) -> PoseUncertainty:
     """Pose uncertainty of every registered frame of ``rec``, which is not changed (the covariance is
     evaluated at its current parameters; nothing is optimised). ``refine_intrinsics``: focal length and extra
     parameters are variables (estimated intrinsics), else constant (a given calibration). ``min_baseline``:
     share of the median point depth under which a frame's centre is too close to the reference's for a
-    translation direction. Raises :class:`CovarianceError` when the covariance cannot be computed."""
+    translation direction. ``num_threads``: Ceres threads (its default is every core). Raises
+    :class:`CovarianceError` when the covariance cannot be computed."""
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
@@ -125,6 +126,7 @@ def pose_uncertainty(
     options.refine_extra_params = refine_intrinsics
     options.refine_principal_point = False
     options.print_summary = False
+    options.ceres.solver_options.num_threads = num_threads
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(options, config, rec)
     cov_options = pycolmap.BACovarianceOptions()
     cov_options.params = pycolmap.BACovarianceOptionsParams.POSES
