@@ -363,6 +363,7 @@ def focal_sensitivity(
     0.998, dynamic-people 1.135 vs 1.153) in a third to a quarter of the time (fox 1.21 -> 0.33 s)."""
     floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
     rec = subsampled(rec, max_points)
+
     def median_at(k: float) -> float:
         return float(np.median(observation_errors(_adjusted_with_focal(rec, k, num_threads=num_threads))))
 
