@@ -129,9 +129,11 @@ def test_a_witness_mapper_that_fails_on_one_seed_gets_another(shared_data, tmp_p
 @pytest.mark.slow
 def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(shared_data, tmp_path):
     """KITTI drives straight ahead: bundle adjustment fits the frames equally well (median error within 1 %)
-    with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary (measured: 19 %
-    too long). Without its calib.txt (``sfm.intrinsics = "estimate"``) the run must reject the clip for it
-    rather than export wrong intrinsics and depth."""
+    with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary (session 4: 19 %
+    too long; session 12: 1.9 %). Without its calib.txt (``sfm.intrinsics = "estimate"``) the run must
+    reject the clip for it rather than export wrong intrinsics and depth. The covariance's focal value
+    (1.10 % in session 12) does not see it: it counts the noise only, and a 25 % wrong focal length raises
+    the median error by 0.4 %, which systematic errors can outweigh."""
     rows = run_case(
         tmp_path / "w", shared_data / "kitti_odometry_seq_a" / "image_l", {"sfm": {"intrinsics": "estimate"}}
     )
@@ -139,6 +141,7 @@ def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(sh
     assert row["registered_ratio"] == 1.0 and row["intrinsics_source"] == "estimated"
     assert row["status"] == "rejected" and row["failed_check"] == "focal_sensitivity", row["reason"]
     assert row["focal_sensitivity"] < 1.05
+    assert 0.1 < row["focal_uncertainty_pct"] < 3.0  # recorded; small (see the docstring)
 
 
 def _pycolmap_collection(images: Path, tmp: Path):
@@ -187,6 +190,9 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert row["n_cameras"] == row["n_frames"] == row["n_registered"] == 10
+    # one photo's observations fix each focal length: held less firmly than a clip's shared one (measured
+    # 2.24 % at worst), and under the 3 % bound
+    assert 0.1 < row["focal_uncertainty_pct"] < 3.0
     assert 30.0 <= row["fov_deg"] <= 120.0  # every camera passes: the median of the ten
 
     w = tmp_path / "w"
@@ -304,6 +310,7 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
     assert row["status"] == "rejected", (row["status"], row["error"])
     if row["failed_check"] == "focal_sensitivity":  # a complete, self-consistent model with an arbitrary focal
         assert row["focal_sensitivity"] < 1.05  # clearly unobservable, not a borderline call
+        assert row["focal_uncertainty_pct"] > 3.0  # the covariance agrees (measured 4.4 %)
     elif row["failed_check"] == "registered_ratio":  # the mappers gave up (lossless render: 2 of 24 frames)
         assert row["registered_ratio"] < 0.995, row["reason"]
     elif row["failed_check"] == "fov_deg":  # the same arbitrary focal, this time beyond the FoV bounds

@@ -185,7 +185,7 @@ def test_one_thread_refines_and_measures_bit_for_bit_alike():
         refine(rec, RefineParams(num_threads=1))
         values = (
             checks.focal_sensitivity(rec, num_threads=1),
-            *checks.pose_uncertainty_deg(rec, True, num_threads=1),
+            *checks.uncertainty_values(rec, True, num_threads=1).values(),
         )
         runs.append((_state(rec), values))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])

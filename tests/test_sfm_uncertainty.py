@@ -63,8 +63,72 @@ def test_predicted_pose_errors_match_monte_carlo_errors():
     assert sum(k[0] == "direction" for k in errors) == 7
     for key, errs in errors.items():
         measured = float(np.sqrt(np.mean(np.square(errs))))
-        assert 0.05 < measured < 2.0  # a regime where the test means something
+        assert 0.05 < measured < 2.0, key  # a regime where the test means something
         assert float(np.mean(predicted[key])) == pytest.approx(measured, rel=0.2), key
+
+
+def test_predicted_focal_error_matches_monte_carlo_errors():
+    """40 noisy copies of a synthetic model (8 frames, 400 points, 1 px, k1 free): the predicted RMS error
+    of the focal length, percent, is within 20 % of the RMS error measured over the copies (measured: 0.307
+    against 0.325 %). With 80 points the prediction falls 19 % short (0.67 against 0.83 %): k1 is then
+    known to 0.08 only, where the cost is no longer quadratic."""
+    gt = _model(n_points=400)
+    (camera_id,) = gt.cameras
+    true_f = gt.cameras[camera_id].focal_length
+    rng = np.random.default_rng(0)
+    errors, predicted = [], []
+    for _ in range(40):
+        rec = _noisy_adjusted(gt, 1.0, rng)
+        u = pose_uncertainty(rec, refine_intrinsics=True)
+        errors.append(100 * (rec.cameras[camera_id].focal_length / true_f - 1))
+        predicted.append(u.focal_pct[camera_id])
+    measured = float(np.sqrt(np.mean(np.square(errors))))
+    assert 0.1 < measured < 1.0  # the focal length is free and noise moves it
+    assert float(np.mean(predicted)) == pytest.approx(measured, rel=0.2)
+    assert not pose_uncertainty(rec, refine_intrinsics=False).focal_pct  # given intrinsics: nothing to predict
+
+
+def _forward_model(rotate_deg: float, n_frames: int = 8, n_points: int = 400, seed: int = 0) -> pycolmap.Reconstruction:
+    """Frames 0.3 apart along the optical axis, turning by ``rotate_deg`` about the vertical axis in all;
+    points 6-14 ahead; 0.5 px noise; bundle-adjusted with the focal length (true 500 px) and k1 free."""
+    rng = np.random.default_rng(seed)
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[500.0, 320.0, 240.0, 0.0], camera_id=1)
+    rec.add_camera_with_trivial_rig(cam)
+    xyz = np.c_[rng.uniform(-4, 4, n_points), rng.uniform(-3, 3, n_points), rng.uniform(6, 14, n_points)]
+    for k in range(n_frames):
+        a = np.radians(rotate_deg * k / (n_frames - 1))
+        r = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+        t = -r @ np.array([0.0, 0.0, 0.3 * k])
+        uv = np.asarray(cam.img_from_cam(xyz @ r.T + t)).reshape(-1, 2) + rng.normal(scale=0.5, size=(n_points, 2))
+        image = pycolmap.Image(name=f"{k:05d}.png", keypoints=uv, camera_id=1, image_id=k + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(r), t))
+    for p in range(n_points):
+        track = pycolmap.Track()
+        for k in range(n_frames):
+            track.add_element(k + 1, p)
+        rec.add_point3D(xyz[p], track)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_principal_point = False
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(rec, opts)
+    return rec
+
+
+def test_forward_motion_leaves_the_focal_length_undetermined():
+    """Straight-ahead motion: focal length and depth trade off, and the predicted focal error is tens of
+    percent (measured 59 %; the adjusted focal length came out 23 % off) and rejected. Turning by 10 degrees
+    over the clip brings it to about 1.5 % (under the 3 % bound; the focal-sensitivity check, 1.02, rejects
+    it), by 30 degrees to 0.15 %."""
+    values = {deg: checks.uncertainty_values(_forward_model(deg), True)["focal_uncertainty_pct"] for deg in (0, 10, 30)}
+    assert values[0] > 20.0
+    assert 1.0 < values[10] < 3.0
+    assert values[30] < 0.3
+    assert checks.first_failure({"focal_uncertainty_pct": values[0]}, checks.Thresholds()) == (
+        "focal_uncertainty_pct",
+        values[0],
+    )
+    assert checks.first_failure({"focal_uncertainty_pct": values[30]}, checks.Thresholds()) is None
 
 
 def test_a_frame_held_by_few_points_is_flagged_and_the_others_are_not():
@@ -84,7 +148,7 @@ def test_a_frame_held_by_few_points_is_flagged_and_the_others_are_not():
     assert after[victim] > 1.0 and after[victim] > 5 * before[victim]
     others = [v for i, v in after.items() if i != victim]
     assert max(others) < 0.3
-    value, _ = checks.pose_uncertainty_deg(rec, True)
+    value = checks.uncertainty_values(rec, True)["rotation_uncertainty_deg"]
     assert value == pytest.approx(after[victim])
     assert checks.first_failure({"rotation_uncertainty_deg": value}, checks.Thresholds()) == (
         "rotation_uncertainty_deg",
@@ -120,13 +184,15 @@ def test_two_groups_joined_through_one_frame_are_not_trusted():
     covariance came out finite, 547 deg). Here the covariance does not exist at all, and the check reads
     infinity; the unsplit model is held to 0.3 deg."""
     base = _noisy_adjusted(_model(n_points=400), 0.5, np.random.default_rng(3))
-    assert max(checks.pose_uncertainty_deg(base, True)) < 0.3
+    held = checks.uncertainty_values(base, True)
+    assert max(held["rotation_uncertainty_deg"], held["direction_uncertainty_deg"]) < 0.3
     rec = pycolmap.Reconstruction(base)
     _split(rec)
     with pytest.raises(CovarianceError):
         pose_uncertainty(rec)
-    rotation, direction = checks.pose_uncertainty_deg(rec, True)
-    assert rotation == direction == float("inf")
+    split = checks.uncertainty_values(rec, True)
+    rotation, direction = split["rotation_uncertainty_deg"], split["direction_uncertainty_deg"]
+    assert rotation == direction == split["focal_uncertainty_pct"] == float("inf")
     assert checks.first_failure({"rotation_uncertainty_deg": rotation}, checks.Thresholds())[0] == (
         "rotation_uncertainty_deg"
     )
@@ -142,7 +208,12 @@ def test_noise_estimate_corrects_for_the_fit_and_unknown_covariance_is_infinite(
         raise CovarianceError("rank-deficient")
 
     monkeypatch.setattr(checks, "pose_uncertainty", fail)
-    assert checks.pose_uncertainty_deg(rec, True) == (float("inf"), float("inf"))
+    assert checks.uncertainty_values(rec, True) == dict.fromkeys(
+        ("rotation_uncertainty_deg", "direction_uncertainty_deg", "focal_uncertainty_pct"), float("inf")
+    )
+    assert checks.uncertainty_values(rec, False) == dict.fromkeys(
+        ("rotation_uncertainty_deg", "direction_uncertainty_deg"), float("inf")
+    )
     assert checks.first_failure({"rotation_uncertainty_deg": float("inf")}, checks.Thresholds())[0] == (
         "rotation_uncertainty_deg"
     )

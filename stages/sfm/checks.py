@@ -39,6 +39,11 @@ Definitions (on the largest model; a clip has one shared camera, or one per fram
   length explains the images as well as the estimate (forward motion without rotation: focal length
   and depth trade off), so the estimate is arbitrary and so are the poses. Only when the focal length was
   estimated.
+- ``focal_uncertainty_pct``: the largest predicted RMS error of an estimated focal length, percent, from
+  the same covariance as the pose values. A second opinion on the focal length: a linear prediction at
+  the model's noise level, where ``focal_sensitivity`` measures the cost 25 % away (see
+  :mod:`stages.sfm.uncertainty` for where they differ). Checked after it, so a clip that both reject
+  reads as a focal-sensitivity failure.
 """
 
 from __future__ import annotations
@@ -75,6 +80,7 @@ class Thresholds:
     max_rotation_uncertainty_deg: float | None = 1.0
     max_direction_uncertainty_deg: float | None = 1.0
     min_witness_coverage: float | None = 0.0
+    max_focal_uncertainty_pct: float | None = 3.0
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -372,17 +378,26 @@ def focal_sensitivity(
     return (min(off) + floor) / (base + floor)
 
 
-def pose_uncertainty_deg(
+def uncertainty_values(
     rec: pycolmap.Reconstruction, intrinsics_estimated: bool, num_threads: int = 1
-) -> tuple[float, float]:
-    """The largest predicted RMS rotation error and translation-direction error of a frame, degrees
-    (:mod:`stages.sfm.uncertainty`); both inf when the covariance cannot be computed (a rank-deficient model
+) -> dict[str, float]:
+    """``rotation_uncertainty_deg`` and ``direction_uncertainty_deg``: the largest predicted RMS rotation
+    and translation-direction error of a frame, degrees; with estimated intrinsics also
+    ``focal_uncertainty_pct``, the largest predicted RMS focal-length error, percent
+    (:mod:`stages.sfm.uncertainty`). All inf when the covariance cannot be computed (a rank-deficient model
     is not trusted)."""
+    keys = ["rotation_uncertainty_deg", "direction_uncertainty_deg"]
+    if intrinsics_estimated:
+        keys.append("focal_uncertainty_pct")
     try:
         u = pose_uncertainty(rec, intrinsics_estimated, num_threads=num_threads)
     except CovarianceError:
-        return float("inf"), float("inf")
-    return u.worst_rotation(), u.worst_direction()
+        return dict.fromkeys(keys, float("inf"))
+    values = {keys[0]: u.worst_rotation(), keys[1]: u.worst_direction()}
+    focal = u.worst_focal()
+    if intrinsics_estimated and focal is not None:
+        values["focal_uncertainty_pct"] = focal
+    return values
 
 
 def homography_ratio(two_view: Sequence[dict]) -> float:
@@ -406,6 +421,7 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("mapper_agreement", th.min_mapper_agreement, None),
         ("witness_coverage", th.min_witness_coverage, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),
+        ("focal_uncertainty_pct", None, th.max_focal_uncertainty_pct),
     ]
     for name, lo, hi in rules:
         v = values.get(name)

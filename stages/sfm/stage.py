@@ -101,6 +101,9 @@ class Config(StageConfig):
     #: covariance, stages.sfm.uncertainty), degrees
     max_direction_uncertainty_deg: float = 1.0  #: check: largest predicted RMS translation-direction error of a
     #: frame, degrees
+    max_focal_uncertainty_pct: float = 3.0  #: check: largest predicted RMS error of an estimated focal length
+    #: (BA covariance), percent; a focal length off by e stretches depth by about e, and 3 % is the depth
+    #: error budget of the dense stages (AbsRel <= 0.03)
     cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
@@ -125,6 +128,7 @@ class Config(StageConfig):
             max_rotation_uncertainty_deg=self.max_rotation_uncertainty_deg,
             max_direction_uncertainty_deg=self.max_direction_uncertainty_deg,
             min_witness_coverage=self.min_witness_coverage,
+            max_focal_uncertainty_pct=self.max_focal_uncertainty_pct,
         )
 
 
@@ -146,14 +150,15 @@ _UNCERTAIN = (
     " (some frame's pose is loosely held by the data: few points see it, or parts of the model meet in one"
     " frame only; more overlap between frames, or frames at a higher resolution, give more points)"
 )
+_FOCAL = (
+    " (the frames do not determine the focal length, as under straight-ahead motion or in a stereo pair:"
+    " give the clip's calibration, <video>.intrinsics.json beside a video or intrinsics.json in a folder)"
+)
 _HINTS = {
     "rotation_uncertainty_deg": _UNCERTAIN,
     "direction_uncertainty_deg": _UNCERTAIN,
-    "focal_sensitivity": (
-        " (the frames do not determine the focal length, as under straight-ahead motion or in a stereo pair:"
-        " give the clip's"
-        " calibration, <video>.intrinsics.json beside a video or intrinsics.json in a folder)"
-    ),
+    "focal_sensitivity": _FOCAL,
+    "focal_uncertainty_pct": _FOCAL,
 }
 
 
@@ -500,13 +505,22 @@ class SfmStage(Stage):
             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
             "pair_consistency": consistency,
         }
-        wanted = th.max_rotation_uncertainty_deg is not None or th.max_direction_uncertainty_deg is not None
+        wanted = (
+            th.max_rotation_uncertainty_deg is not None
+            or th.max_direction_uncertainty_deg is not None
+            or th.max_focal_uncertainty_pct is not None
+        )
+        focal_uncertainty = None
         if wanted and poses_estimated and chk.first_failure(values, th) is None:
-            rotation, direction = chk.pose_uncertainty_deg(rec, focal_estimated, self.config.num_threads)
-            values["rotation_uncertainty_deg"] = rotation
-            values["direction_uncertainty_deg"] = direction
+            uncertainty = chk.uncertainty_values(rec, focal_estimated, self.config.num_threads)
+            # the focal value joins after focal_sensitivity, which is measured only while every other check
+            # passes: a clip that both reject reads as a focal-sensitivity failure, with its hint
+            focal_uncertainty = uncertainty.pop("focal_uncertainty_pct", None)
+            values.update(uncertainty)
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
         if focal_estimated and chk.first_failure(values, th) is None:
             values["focal_sensitivity"] = chk.focal_sensitivity(rec, num_threads=self.config.num_threads)
+        if focal_uncertainty is not None:
+            values["focal_uncertainty_pct"] = focal_uncertainty
         return values

@@ -1,5 +1,6 @@
 """How well a reconstruction's data pin each camera pose down: the predicted RMS errors of every frame's
-rotation and translation direction, from the bundle adjustment's covariance.
+rotation and translation direction, and of every estimated focal length, from the bundle adjustment's
+covariance.
 
 A model built from few, short tracks can pass every residual-based check while some of its poses are only
 loosely held. On sparse wide-baseline clips (``static-wide``: 60-430 points for 8 frames) models whose pair
@@ -34,6 +35,16 @@ are within 20 % of the measured RMS errors of every frame. A Monte Carlo run can
 mode (a bundle adjustment started at the truth has no gradient along it), which is why 15 copies of the
 temple model showed directions within 0.2 degrees.
 
+Focal length: the same covariance (its intrinsics block; the principal point is constant and left out)
+gives each estimated focal length's RMS error, as a share of the focal length. On the acceptance run's
+accepted models 0.03-0.13 %; on models whose focal length the frames do not determine, 4.4 %
+(``static-forward``, forward motion: its estimate was 3.2 % off) and 6.0 % (KITTI without its
+calibration, whose bundle-adjusted focal length was 19 % off in session 4). It is a linear prediction at
+the model's noise level: it is blind to what the noise model leaves out (movers, rolling shutter, a lens
+the camera model does not fit), where the focal-sensitivity check (:func:`stages.sfm.checks.focal_sensitivity`)
+measures the cost itself 25 % away. ``lady-running`` shows the gap: 0.21 % here, while a 25 % wrong focal
+length raises its median error by only 7.7 %.
+
 Cost: 0.01-0.24 s per model on the benchmark clips (8-51 frames, tracks of 3-6 frames). It grows with the
 frames and with the track lengths: on synthetic models where every point is seen in every frame, 64
 frames and 2,000 points took 2.2 s, 200 frames and 3,000 points 33 s (the reduced camera matrix is a
@@ -41,7 +52,7 @@ dense 6 N x 6 N). Ingest caps clips at 64 frames by default."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
@@ -63,12 +74,15 @@ class PoseUncertainty:
     """Predicted RMS errors, degrees, of each registered frame relative to the reference frame ``reference``
     (which has none): ``rotation_deg[image_id]``; ``direction_deg[image_id]`` of the translation direction
     (absent for frames whose centre lies too close to the reference's). ``noise_px``: the estimated
-    observation noise, pixels per coordinate."""
+    observation noise, pixels per coordinate. ``focal_pct[camera_id]``: predicted RMS error of each
+    estimated focal length (the larger of fx, fy), percent of the focal length; empty when the intrinsics
+    were given."""
 
     reference: int
     noise_px: float
     rotation_deg: dict[int, float]
     direction_deg: dict[int, float]
+    focal_pct: dict[int, float] = field(default_factory=dict)
 
     def worst_rotation(self) -> float:
         """The largest rotation value of any frame, degrees (0 for a model of one frame)."""
@@ -77,6 +91,10 @@ class PoseUncertainty:
     def worst_direction(self) -> float:
         """The largest direction value of any frame, degrees (0 when no frame has one)."""
         return max([*self.direction_deg.values(), 0.0])
+
+    def worst_focal(self) -> float | None:
+        """The largest focal-length value of any camera, percent; None when no focal length was estimated."""
+        return max(self.focal_pct.values()) if self.focal_pct else None
 
 
 def noise_sigma(rec: pycolmap.Reconstruction) -> float:
@@ -127,10 +145,15 @@ def pose_uncertainty(
     options.refine_principal_point = False
     options.print_summary = False
     options.ceres.solver_options.num_threads = num_threads
-    adjuster = pycolmap.create_default_ceres_bundle_adjuster(options, config, rec)
-    cov_options = pycolmap.BACovarianceOptions()
-    cov_options.params = pycolmap.BACovarianceOptionsParams.POSES
-    cov = pycolmap.estimate_ba_covariance(cov_options, rec, adjuster)
+    # ALL: the intrinsics blocks too (with POSES their entries are not computed); the points are still
+    # eliminated first, and on the benchmark models it costs what POSES does, with pose values equal to 1e-9.
+    # When the intrinsics are not determined (a rectified stereo pair's focal length) ALL has no inverse and
+    # POSES still gives the poses': the focal values are then infinite
+    focal_determined = True
+    cov = _covariance(rec, options, config, pycolmap.BACovarianceOptionsParams.ALL)
+    if cov is None and refine_intrinsics:
+        focal_determined = False
+        cov = _covariance(rec, options, config, pycolmap.BACovarianceOptionsParams.POSES)
     if cov is None:
         raise CovarianceError("bundle-adjustment covariance not computable (rank-deficient problem)")
     blocks = {i: cov.get_cam_cov_from_world(i) for i in rec.reg_image_ids()}
@@ -168,4 +191,42 @@ def pose_uncertainty(
         perp = np.eye(3) - np.outer(u, u)
         spread = float(np.trace(perp @ c_centre @ perp))
         direction[image_id] = float(np.degrees(np.sqrt(max(spread, 0.0)) / length))
-    return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction)
+    if not refine_intrinsics:
+        focal = {}
+    elif focal_determined:
+        focal = _focal_pct(rec, cov, variance)
+    else:
+        focal = {camera_id: float("inf") for camera_id in rec.cameras}
+    return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction, focal)
+
+
+def _covariance(
+    rec: pycolmap.Reconstruction,
+    options: pycolmap.BundleAdjustmentOptions,
+    config: pycolmap.BundleAdjustmentConfig,
+    params: pycolmap.BACovarianceOptionsParams,
+) -> pycolmap.BACovariance | None:
+    adjuster = pycolmap.create_default_ceres_bundle_adjuster(options, config, rec)
+    cov_options = pycolmap.BACovarianceOptions()
+    cov_options.params = params
+    return pycolmap.estimate_ba_covariance(cov_options, rec, adjuster)
+
+
+def _focal_pct(rec: pycolmap.Reconstruction, cov: pycolmap.BACovariance, variance: float) -> dict[int, float]:
+    """Predicted RMS error of each camera's focal length(s), percent (the larger of fx, fy). A camera's
+    covariance block lists its variable parameters in order, the constant principal point left out."""
+    out = {}
+    for camera_id, cam in rec.cameras.items():
+        block = cov.get_other_params_cov(cam.params)
+        if block is None:  # no registered frame uses this camera, or its intrinsics are constant
+            continue
+        constant = set(cam.principal_point_idxs())
+        variable = [k for k in range(len(cam.params)) if k not in constant]
+        if len(variable) != block.shape[0]:
+            raise CovarianceError(f"camera {camera_id}: {block.shape[0]} variable intrinsics, expected {len(variable)}")
+        shares = [
+            np.sqrt(max(variance * float(block[variable.index(k), variable.index(k)]), 0.0)) / abs(float(cam.params[k]))
+            for k in cam.focal_length_idxs()
+        ]
+        out[camera_id] = 100.0 * float(max(shares))
+    return out
