@@ -21,16 +21,21 @@ def _model(n_frames: int = 8, n_points: int = 80, seed: int = 0) -> pycolmap.Rec
     return _synthetic(n_frames=n_frames, n_points=n_points, seed=seed)[0]
 
 
+def _adjust(rec: pycolmap.Reconstruction) -> None:
+    """Bundle-adjust ``rec`` in place: focal length and distortion free, principal point fixed."""
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_principal_point = False
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(rec, opts)
+
+
 def _noisy_adjusted(gt: pycolmap.Reconstruction, noise_px: float, rng: np.random.Generator) -> pycolmap.Reconstruction:
     rec = pycolmap.Reconstruction(gt)
     for im in rec.images.values():
         for p in im.points2D:
             if p.has_point3D():
                 p.xy = np.asarray(p.xy) + rng.normal(scale=noise_px, size=2)
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_principal_point = False
-    opts.print_summary = False
-    pycolmap.bundle_adjustment(rec, opts)
+    _adjust(rec)
     return rec
 
 
@@ -108,10 +113,7 @@ def _forward_model(rotate_deg: float, n_frames: int = 8, n_points: int = 400, se
         for k in range(n_frames):
             track.add_element(k + 1, p)
         rec.add_point3D(xyz[p], track)
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_principal_point = False
-    opts.print_summary = False
-    pycolmap.bundle_adjustment(rec, opts)
+    _adjust(rec)
     return rec
 
 
