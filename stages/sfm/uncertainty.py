@@ -37,13 +37,14 @@ temple model showed directions within 0.2 degrees.
 
 Focal length: the same covariance (its intrinsics block; the principal point is constant and left out)
 gives each estimated focal length's RMS error, as a share of the focal length. On the acceptance run's
-accepted models 0.03-0.13 %; on models whose focal length the frames do not determine, 4.4 %
-(``static-forward``, forward motion: its estimate was 3.2 % off) and 6.0 % (KITTI without its
-calibration, whose bundle-adjusted focal length was 19 % off in session 4). It is a linear prediction at
-the model's noise level: it is blind to what the noise model leaves out (movers, rolling shutter, a lens
-the camera model does not fit), where the focal-sensitivity check (:func:`stages.sfm.checks.focal_sensitivity`)
-measures the cost itself 25 % away. ``lady-running`` shows the gap: 0.21 % here, while a 25 % wrong focal
-length raises its median error by only 7.7 %.
+accepted models 0.03-0.13 %; on ``static-forward`` (forward motion, whose focal length the frames do not
+determine) 4.4 % in one run (its estimate 3.2 % off) and 1.9 % in another. It is a linear prediction at the
+model's noise level: it is blind to what the noise model leaves out (movers, rolling shutter, a lens the
+camera model does not fit), where the focal-sensitivity check (:func:`stages.sfm.checks.focal_sensitivity`)
+measures the cost itself 25 % away. KITTI without its calibration reads 1.1 % (its estimate 1.9 % off;
+19 % in session 4) while a 25 % wrong focal length raises its median error by 0.4 %, and ``lady-running``
+0.21 % against 7.7 %: significant against the noise of tens of thousands of residuals, small against
+systematic errors. The sensitivity check is the one that rejects them.
 
 Cost: 0.01-0.24 s per model on the benchmark clips (8-51 frames, tracks of 3-6 frames). It grows with the
 frames and with the track lengths: on synthetic models where every point is seen in every frame, 64
