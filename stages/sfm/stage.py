@@ -217,7 +217,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 12
+    version = 13
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
