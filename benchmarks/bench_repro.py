@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import shutil
 import sys
 import tempfile
@@ -23,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_sfm import run_stages  # the benchmarks folder is not a package
+from bench_sfm import parse_overrides, run_stages  # the benchmarks folder is not a package
 
 
 def model_digest(sparse: Path) -> str:
@@ -33,19 +32,6 @@ def model_digest(sparse: Path) -> str:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()
-
-
-def parse_overrides(items: list[str]) -> dict[str, dict]:
-    out: dict[str, dict] = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        stage, _, field = key.partition(".")
-        try:
-            parsed = json.loads(value)
-        except json.JSONDecodeError:
-            parsed = value
-        out.setdefault(stage, {})[field] = parsed
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -283,6 +283,20 @@ def scaling(tmp: Path) -> list[dict]:
     return out
 
 
+def parse_overrides(items: list[str]) -> dict[str, dict]:
+    """``STAGE.KEY=VALUE`` items (VALUE as JSON, else a string) as {stage: {key: value}}."""
+    out: dict[str, dict] = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        stage, _, field = key.partition(".")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = value
+        out.setdefault(stage, {})[field] = parsed
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", default=",".join((*SYNTH, *REAL, *COLLECTIONS)))
@@ -295,15 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     from stages.common.colmap_logs import route_colmap_logs
 
     route_colmap_logs()  # the pycolmap baselines log here: errors only, no glog files under /tmp
-    overrides: dict[str, dict] = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        stage, _, field = key.partition(".")
-        try:
-            parsed = json.loads(value)
-        except json.JSONDecodeError:
-            parsed = value
-        overrides.setdefault(stage, {})[field] = parsed
+    overrides = parse_overrides(args.set)
     from annotate.gt import ReaderOptions, read_gt
     from annotate.synth.writer import synth_clip
     from stages.common.layout import read_scene
