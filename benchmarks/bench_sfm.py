@@ -8,7 +8,8 @@ For each clip, ingest runs once (defaults); then, on its frames:
             note when `colmap` is not on PATH)
 When the input came with a calibration (KITTI's calib.txt, read by ingest), both baselines get it too: a
 PINHOLE camera with those parameters, held fixed in bundle adjustment.
-Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures).
+Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures),
+and ``f``, the median focal-length error of the registered frames, percent (``annotate eval``'s f err %).
 ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
 Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
@@ -62,34 +63,40 @@ def run_stages(workdir: Path, source: Path, stages: str, configs: dict) -> dict:
     return {s: read_latest(workdir, s).to_pylist()[-1] for s in stages.split(",")}
 
 
-def score_rec(rec, frames: list[dict], gt) -> tuple[float, float, float]:
-    """AUC@3, AUC@30, registered fraction of a pycolmap reconstruction (None = nothing); without ``gt``,
-    AUCs are NaN."""
+def score_rec(rec, frames: list[dict], gt) -> tuple[float, float, float, float]:
+    """AUC@3, AUC@30, registered fraction and focal-length error (%, median over the registered frames) of
+    a pycolmap reconstruction (None = nothing); without ``gt``, AUCs and focal error are NaN."""
     from annotate.evaluation import evaluate_scene
 
+    nan = float("nan")
     if gt is None:
-        return float("nan"), float("nan"), (rec.num_reg_images() / len(frames) if rec is not None else 0.0)
+        return nan, nan, (rec.num_reg_images() / len(frames) if rec is not None else 0.0), nan
     from stages.common.layout import Scene
 
     by_name = {f["name"]: f["source"] for f in frames}
-    names, poses = [], []
+    names, poses, ks, sizes = [], [], [], []
     if rec is not None:
         for iid in rec.reg_image_ids():
             im = rec.images[iid]
+            cam = rec.cameras[im.camera_id]
             names.append(im.name)
             poses.append(np.asarray(im.cam_from_world().matrix()))
+            ks.append(np.asarray(cam.calibration_matrix()))  # focal lengths only are compared
+            sizes.append((cam.width, cam.height))
     pred = (
         Scene(
             names,
             np.array(poses).reshape(-1, 3, 4),
-            np.tile(np.eye(3), (len(names), 1, 1)),
+            np.array(ks).reshape(-1, 3, 3),
             sources=[by_name[n] for n in names],
+            image_sizes=sizes,
         )
         if names
         else None
     )
     m = evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
-    return m.auc3 or 0.0, m.auc30 or 0.0, m.registered_fraction or 0.0
+    focal = nan if m.focal_error_pct is None else m.focal_error_pct
+    return m.auc3 or 0.0, m.auc30 or 0.0, m.registered_fraction or 0.0, focal
 
 
 def largest(models) -> object | None:
@@ -219,6 +226,7 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
     sfm = rows["sfm"]
     res = {"clip": name, "frames": len(frames)}
     secs = rows["matches"]["seconds"] + sfm["seconds"]
+    focal = float("nan")
     if gt is None:
         a3 = a30 = float("nan")
         reg = (sfm["n_registered"] or 0) / len(frames)
@@ -229,6 +237,7 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
             read_scene(w / sfm["artifact_dir"] / "scene", load_images=False), gt, universe=[f["source"] for f in frames]
         )
         a3, a30, reg = m.auc3, m.auc30, m.registered_fraction
+        focal = float("nan") if m.focal_error_pct is None else m.focal_error_pct
     else:
         a3 = a30 = reg = 0.0
     res["ours"] = {
@@ -236,6 +245,7 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
         "auc3": a3,
         "auc30": a30,
         "registered": reg,
+        "focal_err_pct": focal,
         "status": sfm["status"],
         "mapper": sfm["mapper"],
         "reason": sfm["reason"],
@@ -250,14 +260,14 @@ def bench_clip(name: str, source: Path, gt, configs: dict, tmp: Path, baselines:
         res["baselines_calibrated"] = k is not None
         per_image = len({(f["width"], f["height"]) for f in frames}) > 1
         for kind, (s, rec) in pycolmap_baseline(frames_dir, ordered, base, k, per_image).items():
-            a3, a30, reg = score_rec(rec, frames, gt)
-            res[f"pycolmap_{kind}"] = {"seconds": s, "auc3": a3, "auc30": a30, "registered": reg}
+            a3, a30, reg, fe = score_rec(rec, frames, gt)
+            res[f"pycolmap_{kind}"] = {"seconds": s, "auc3": a3, "auc30": a30, "registered": reg, "focal_err_pct": fe}
         cli = colmap_cli(frames_dir, ordered, base, k, per_image)
         if cli is None:
             res["colmap_cli"] = "skipped: `colmap` not on PATH (apt-get install -y colmap)"
         else:
-            a3, a30, reg = score_rec(cli[1], frames, gt)
-            res["colmap_cli"] = {"seconds": cli[0], "auc3": a3, "auc30": a30, "registered": reg}
+            a3, a30, reg, fe = score_rec(cli[1], frames, gt)
+            res["colmap_cli"] = {"seconds": cli[0], "auc3": a3, "auc30": a30, "registered": reg, "focal_err_pct": fe}
     return res
 
 
@@ -359,7 +369,7 @@ def format_row(r: dict) -> str:
             ratio = "" if key == "ours" else f" x{v['seconds'] / max(ours['seconds'], 1e-9):.2f}"
             parts.append(
                 f"{key}: {v['seconds']:6.1f}s{ratio} auc3 {v['auc3']:5.1f} auc30 {v['auc30']:5.1f}"
-                f" reg {v['registered']:.2f}"
+                f" reg {v['registered']:.2f} f {v['focal_err_pct']:.2f}%"
             )
         elif v is not None:
             parts.append(f"{key}: {v}")

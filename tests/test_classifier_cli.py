@@ -101,7 +101,7 @@ def test_bad_labels_and_missing_quality_rows(workdir, tmp_path):
 
 
 def _metrics(clip_id: str, auc3: float | None, delta: float | None) -> ClipMetrics:
-    return ClipMetrics(clip_id, True, "consistency", auc3, None, None, None, None, 1.0, delta, None, None)
+    return ClipMetrics(clip_id, True, "consistency", auc3, None, None, None, None, None, 1.0, delta, None, None)
 
 
 def test_labels_from_gt(tmp_path, monkeypatch):

@@ -79,11 +79,15 @@ def test_case_converts_with_readme_counts_and_sizes(
     fmt, n_frames, (w, h), options = CASES[name]
     src = _case(shared_data, name)
     assert detect_format(src) == fmt
-    assert len(read_gt(src, fmt, ReaderOptions(load_images=False))) == n_frames
+    cameras_only = read_gt(src, fmt, ReaderOptions(load_images=False))
+    assert len(cameras_only) == n_frames
+    # without decoding, the sizes come from the image files' headers: the size the intrinsics are in
+    assert cameras_only.image_sizes == [(w, h)] * n_frames
     out = converted(name)
     scene = read_scene(out, load_images=False)
     assert len(scene) == (options.max_frames or n_frames)
     assert all(_png_size(out / "images" / n) == (w, h) for n in scene.image_names)
+    assert scene.image_sizes == [(w, h)] * len(scene)
     assert scene.sources is not None
     assert [Path(s).stem + ".png" for s in scene.sources] == scene.image_names
     assert all((src / s).is_file() or any(src.glob(f"*/{s}")) for s in scene.sources)
@@ -96,6 +100,7 @@ def test_gt_against_itself_is_perfect(name: str, converted: Callable[[str], Path
     scene = read_scene(converted(name), load_images=False)
     m = evaluate_scene(scene, scene, clip_id=name)
     assert m.auc3 == pytest.approx(100.0) and m.auc30 == pytest.approx(100.0) and m.rra5 == pytest.approx(100.0)
+    assert m.focal_error_pct == pytest.approx(0.0, abs=1e-9)
     assert m.registered_fraction == 1.0
     if scene.depths is not None:
         assert m.delta125 == pytest.approx(100.0) and m.absrel == pytest.approx(0.0, abs=1e-9)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from annotate.evaluation import camera_metrics, depth_metrics, evaluate_scene, match_frames, pair_errors
+from annotate.evaluation.metrics import focal_error_pct
 from stages.common.layout import Scene
 
 
@@ -205,3 +206,34 @@ def test_frame_matching_rules() -> None:
 
 def test_camera_metrics_need_two_frames() -> None:
     assert camera_metrics(_ring(1), _ring(1)) is None
+
+
+def _k(f: float, w: int, h: int) -> np.ndarray:
+    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def test_focal_error_compares_focal_lengths_at_their_own_image_sizes():
+    """A prediction at half the GT's resolution with half its focal length is exact; a focal length in the
+    GT's pixels at half the size is 104 % long; 2 % long reads 2.0; fx and fy count half each; the median over frames ignores one bad frame of three."""
+    gt = np.stack([_k(500.0, 640, 480)] * 3)
+    assert focal_error_pct(gt, [(640, 480)] * 3, gt / 2 * [[1], [1], [2]], [(320, 240)] * 3) == pytest.approx(0.0)
+    long = np.stack([_k(510.0, 320, 240)] * 3)  # pixels of another size: 510 / 320 against 500 / 640
+    assert focal_error_pct(gt, [(640, 480)] * 3, long, [(320, 240)] * 3) == pytest.approx(104.0)
+    pred = np.stack([_k(255.0, 320, 240)] * 3)
+    assert focal_error_pct(gt, [(640, 480)] * 3, pred, [(320, 240)] * 3) == pytest.approx(2.0)
+    fx_only = pred.copy()
+    fx_only[:, 1, 1] = 250.0
+    assert focal_error_pct(gt, [(640, 480)] * 3, fx_only, [(320, 240)] * 3) == pytest.approx(1.0)
+    pred[2, 0, 0] = pred[2, 1, 1] = 400.0
+    assert focal_error_pct(gt, [(640, 480)] * 3, pred, [(320, 240)] * 3) == pytest.approx(2.0)
+    assert focal_error_pct(gt[:0], [], pred[:0], []) is None
+
+
+def test_evaluate_scene_reports_the_focal_error_only_with_both_sizes():
+    cams = _ring(4)
+    gt = Scene([f"{i:05d}.png" for i in range(4)], cams, np.stack([_k(500.0, 640, 480)] * 4))
+    gt.image_sizes = [(640, 480)] * 4
+    pred = Scene(list(gt.image_names), cams.copy(), np.stack([_k(252.5, 320, 240)] * 4))
+    assert evaluate_scene(pred, gt).focal_error_pct is None  # the prediction's sizes are unknown
+    pred.image_sizes = [(320, 240)] * 4
+    assert evaluate_scene(pred, gt).focal_error_pct == pytest.approx(1.0)

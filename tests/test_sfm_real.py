@@ -75,15 +75,17 @@ def score(workdir: Path, row: dict, gt):
     return evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
 
 
-# case -> (image folder, extra configs, min AUC@3, min AUC@30)
+# case -> (image folder, extra configs, min AUC@3, min AUC@30, max focal-length error %). Focal errors
+# measured in session 13 (sfm version 14, distortion only where the data need it): strecha 0.12, temple
+# 0.35 (1.51 with the spurious distortion of version 13), fox 0.49 against its COLMAP reference (0.65).
 REAL = {
-    "strecha_fountain_p11": ("images", {}, 60.0, 95.0),
+    "strecha_fountain_p11": ("images", {}, 60.0, 95.0, 0.5),
     # its lens has a 24 deg field of view: the paper's [30, 120] deg check would reject it by design
-    "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}, 60.0, 95.0),
+    "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}, 60.0, 95.0, 1.0),
     # forward driving: the focal length is unobservable (test_forward_driving_without_calibration_...); the
     # case's calib.txt comes with the images and ingest reads it (measured: AUC@3 100.0)
-    "kitti_odometry_seq_a": ("image_l", {}, 60.0, 95.0),
-    "instant_ngp_fox": ("images", {}, None, 95.0),  # a COLMAP reference, not GT
+    "kitti_odometry_seq_a": ("image_l", {}, 60.0, 95.0, 0.5),
+    "instant_ngp_fox": ("images", {}, None, 95.0, 1.0),  # a COLMAP reference, not GT
 }
 
 
@@ -92,7 +94,7 @@ REAL = {
 def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case):
     from annotate.gt import ReaderOptions, read_gt
 
-    folder, configs, min3, min30 = REAL[case]
+    folder, configs, min3, min30, max_focal_err = REAL[case]
     rows = run_case(tmp_path / "w", shared_data / case / folder, configs)
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
@@ -102,6 +104,7 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
     assert m.auc30 >= min30
     if min3 is not None:
         assert m.auc3 >= min3
+    assert m.focal_error_pct is not None and m.focal_error_pct < max_focal_err, m.focal_error_pct
 
 
 @pytest.mark.slow
@@ -368,6 +371,7 @@ def test_dynamic_people_with_gt_masks_is_exported_accurately(dynamic_people_gt_m
     row, m = dynamic_people_gt_masked
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert m.auc3 >= 90 and m.auc30 >= 98, (m.auc3, m.auc30)
+    assert m.focal_error_pct < 0.5, m.focal_error_pct  # measured 0.10 % (session 13)
     assert 0.0 < row["refine_dropped_share"] < 0.15
 
 

@@ -191,3 +191,63 @@ def test_one_thread_refines_and_measures_bit_for_bit_alike():
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[0][1] == runs[1][1]
     assert runs[0][1][0] > 1.5  # a determined focal length: the adjustments did run
+
+
+def _orbit(k1: float, noise_px: float = 0.15, seed: int = 0) -> pycolmap.Reconstruction:
+    """12 frames on a 40-degree arc about a slab of 1,500 points that fills every 640 x 480 view (observations
+    out to the corners), seen through a SIMPLE_RADIAL lens with distortion ``k1`` (true focal 500 px); the
+    observations carry ``noise_px`` of Gaussian noise and the model starts at the truth, but with the focal
+    length 2 % long and no distortion."""
+    rng = np.random.default_rng(seed)
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[TRUE_F, 320.0, 240.0, k1], camera_id=1)
+    rec.add_camera_with_trivial_rig(cam)
+    xyz = np.c_[rng.uniform(-9, 9, 1500), rng.uniform(-7, 7, 1500), rng.uniform(8, 12, 1500)]
+    seen: list[dict[int, int]] = []
+    for f in range(12):
+        a = np.radians(40.0 * (f / 11 - 0.5))
+        r = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+        t = -r @ np.array([10 * np.sin(a), 0.0, 10 - 10 * np.cos(a)])  # on a circle about (0, 0, 10)
+        xc = xyz @ r.T + t
+        uv = np.asarray(cam.img_from_cam(xc)).reshape(-1, 2)
+        inside = np.flatnonzero((uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480))
+        noisy = uv[inside] + rng.normal(scale=noise_px, size=(len(inside), 2))
+        image = pycolmap.Image(name=f"{f:05d}.png", keypoints=noisy, camera_id=1, image_id=f + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(r), t))
+        seen.append({int(p): q for q, p in enumerate(inside)})
+    for p in range(len(xyz)):
+        elements = [(f + 1, seen[f][p]) for f in range(12) if p in seen[f]]
+        if len(elements) >= 2:
+            track = pycolmap.Track()
+            for image_id, point2d in elements:
+                track.add_element(image_id, point2d)
+            rec.add_point3D(xyz[p], track)
+    start = rec.cameras[1]
+    start.params = [1.02 * TRUE_F, 320.0, 240.0, 0.0]
+    return rec
+
+
+def test_distortion_the_frames_do_not_need_is_set_to_zero():
+    """A pinhole lens: the distortion term buys nothing (measured gain 0.00 %), so the model keeps k1 = 0 and
+    says so; with the test off the same data fit a spurious k1."""
+    rec = _orbit(0.0)
+    report = refine(rec, RefineParams())
+    assert not report.distortion_kept and abs(report.distortion_gain) < 0.005
+    assert rec.cameras[1].params[3] == 0.0
+    assert rec.cameras[1].params[0] == pytest.approx(TRUE_F, rel=0.005)
+    free = _orbit(0.0)
+    report = refine(free, RefineParams(distortion_min_gain=0.0))
+    assert report.distortion_kept and np.isnan(report.distortion_gain)
+    assert free.cameras[1].params[3] != 0.0
+
+
+def test_distortion_the_frames_see_is_kept_and_estimated():
+    """k1 = 0.03 moves the corners by 7.7 px: without it the robust cost rises by far more than the 2 %
+    bound (measured 10.7 %), so the distortion is kept, near its true value, with the focal length."""
+    rec = _orbit(0.03)
+    report = refine(rec, RefineParams())
+    assert report.distortion_kept and report.distortion_gain > 0.05
+    f, _, _, k1 = rec.cameras[1].params
+    assert k1 == pytest.approx(0.03, rel=0.15)
+    assert f == pytest.approx(TRUE_F, rel=0.005)
+    assert report.median_error_px < 0.25

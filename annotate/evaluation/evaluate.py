@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from annotate.evaluation.matching import SourceKey, match_frames, universe_indices
-from annotate.evaluation.metrics import camera_metrics, depth_metrics
+from annotate.evaluation.metrics import camera_metrics, depth_metrics, focal_error_pct
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
@@ -25,6 +25,7 @@ CLIP_METRIC_KEYS = (
     "auc30",
     "rra5",
     "rta5",
+    "focal_error_pct",
     "registered_fraction",
     "delta125",
     "absrel",
@@ -34,8 +35,9 @@ CLIP_METRIC_KEYS = (
 
 @dataclass(frozen=True)
 class ClipMetrics:
-    """One clip's scores. Camera scores (auc*, rra5, rta5) and delta125 are percentages (0..100); absrel is a
-    plain ratio; registered_fraction (universe frames the prediction has) and valid_fraction (pixels of the
+    """One clip's scores. Camera scores (auc*, rra5, rta5) and delta125 are percentages (0..100);
+    focal_error_pct is the median relative focal-length error of the frames in common, percent (None
+    where either side's image sizes are unknown); absrel is a plain ratio; registered_fraction (universe frames the prediction has) and valid_fraction (pixels of the
     evaluated frames where the predicted depth is valid) are fractions (0..1). None = not applicable
     (fewer than 2 universe frames; no GT depth, no predicted depth, or no frame in common). ``stage`` names where the prediction came from
     ("pred" for a scene given directly) or the stage that rejected the clip."""
@@ -48,6 +50,7 @@ class ClipMetrics:
     auc30: float | None
     rra5: float | None
     rta5: float | None
+    focal_error_pct: float | None
     registered_fraction: float | None
     delta125: float | None
     absrel: float | None
@@ -108,8 +111,16 @@ def evaluate_scene(
     if cam is None:
         logger.warning("%s: fewer than 2 universe frames; no camera metrics", clip_id or "clip")
 
-    delta = absrel = valid = None
+    delta = absrel = valid = focal = None
     pairs = [(int(g), int(p)) for g, p in zip(uni, pred_idx, strict=True) if p >= 0]
+    if pred is not None and pairs and gt.image_sizes is not None and pred.image_sizes is not None:
+        g_idx, p_idx = [g for g, _ in pairs], [p for _, p in pairs]
+        focal = focal_error_pct(
+            gt.intrinsics[g_idx],
+            [gt.image_sizes[g] for g in g_idx],
+            pred.intrinsics[p_idx],
+            [pred.image_sizes[p] for p in p_idx],
+        )
     if pred is not None and pairs and gt.depths is not None:
         if pred.depths is None:
             logger.warning("%s: GT has depth but the prediction has none; depth metrics left empty", clip_id)
@@ -126,6 +137,7 @@ def evaluate_scene(
         auc30=None if cam is None else cam.auc30,
         rra5=None if cam is None else cam.rra5,
         rta5=None if cam is None else cam.rta5,
+        focal_error_pct=focal,
         registered_fraction=registered,
         delta125=delta,
         absrel=absrel,

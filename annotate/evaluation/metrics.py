@@ -118,6 +118,29 @@ def camera_metrics(
     )
 
 
+def focal_error_pct(
+    gt_intrinsics: np.ndarray,
+    gt_sizes: Sequence[tuple[int, int]],
+    pred_intrinsics: np.ndarray,
+    pred_sizes: Sequence[tuple[int, int]],
+) -> float | None:
+    """Median over frames of the focal length's relative error, percent: per frame the mean over x and y
+    of |(f_pred / size_pred) / (f_gt / size_gt) - 1| (focal lengths in units of the image's width and
+    height, so that a prediction at another resolution compares). Intrinsics (N, 3, 3) in pixels, sizes
+    (N,) of (width, height); row k of all four is the same frame. None for no frame."""
+    if len(gt_intrinsics) == 0:
+        return None
+    g = np.asarray(gt_intrinsics, dtype=np.float64)
+    p = np.asarray(pred_intrinsics, dtype=np.float64)
+    gs = np.asarray(gt_sizes, dtype=np.float64).reshape(-1, 2)
+    ps = np.asarray(pred_sizes, dtype=np.float64).reshape(-1, 2)
+    if not (len(g) == len(p) == len(gs) == len(ps)):
+        raise ValueError(f"{len(g)} GT and {len(p)} predicted frames, {len(gs)} and {len(ps)} sizes")
+    fx = (p[:, 0, 0] / ps[:, 0]) / (g[:, 0, 0] / gs[:, 0])
+    fy = (p[:, 1, 1] / ps[:, 1]) / (g[:, 1, 1] / gs[:, 1])
+    return float(np.median((np.abs(fx - 1.0) + np.abs(fy - 1.0)) / 2.0) * 100.0)
+
+
 def depth_metrics(
     pred: Sequence[np.ndarray],
     gt: Sequence[np.ndarray],

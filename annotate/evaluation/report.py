@@ -17,6 +17,7 @@ _COLUMNS = (  # (key, header, format)
     ("auc30", "AUC@30", "{:.1f}"),
     ("rra5", "RRA@5", "{:.1f}"),
     ("rta5", "RTA@5", "{:.1f}"),
+    ("focal_error_pct", "f err %", "{:.2f}"),
     ("registered_fraction", "reg", "{:.3f}"),
     ("delta125", "δ<1.25", "{:.1f}"),
     ("absrel", "AbsRel", "{:.4f}"),
@@ -56,7 +57,7 @@ def _mean_row(results: Sequence[ClipMetrics]) -> dict[str, object]:
 
 def table(results: Sequence[ClipMetrics]) -> str:
     """A fixed-width table, one row per clip, plus a mean row (over non-empty values) for several clips.
-    AUC, RRA, RTA and δ are percentages; reg and valid are fractions."""
+    AUC, RRA, RTA, δ and the focal-length error are percentages; reg and valid are fractions."""
     rows = [{k: getattr(r, k) for k, _, _ in _COLUMNS} for r in results]
     if len(results) > 1:
         rows.append(_mean_row(results))

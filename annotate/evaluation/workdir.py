@@ -123,7 +123,7 @@ def evaluate_workdir(
         gt_path = gt_of.get(o.clip_id)
         if gt_path is None:
             log.info("%s (%s): no GT scene matches", o.clip_id[:8], o.source)
-            metrics = ClipMetrics(o.clip_id, o.accepted, o.stage, *([None] * 9))
+            metrics = ClipMetrics(o.clip_id, o.accepted, o.stage, *([None] * 10))
         else:
             gt = read_scene(gt_path, load_images=False)
             pred: Scene | None = read_scene(o.prediction, load_images=False) if o.prediction else None

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from stages.common.geometry import invert_pose
+from stages.common.layout import image_size as layout_image_size
 
 logger = logging.getLogger(__name__)
 
@@ -107,13 +108,20 @@ def load_rgb(path: Path) -> np.ndarray:
 
 def image_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image file from its header, without decoding the pixels."""
-    from PIL import Image  # a dependency of scikit-image; only the header is read
-
     try:
-        with Image.open(path) as im:
-            return int(im.width), int(im.height)
+        return layout_image_size(path)
     except OSError as exc:
         raise GTError(f"cannot read image {path} ({exc})") from exc
+
+
+def frame_sizes(paths: Sequence[Path], images: Sequence[np.ndarray] | None) -> list[tuple[int, int]] | None:
+    """Per frame the (width, height) of its image: from the decoded ``images`` when loaded, else from the
+    files' headers; None when some file is missing (a model read without its images)."""
+    if images is not None:
+        return [(int(im.shape[1]), int(im.shape[0])) for im in images]
+    if not all(Path(p).is_file() for p in paths):
+        return None
+    return [image_size(Path(p)) for p in paths]
 
 
 def load_images(paths: Sequence[Path], options: ReaderOptions) -> list[np.ndarray] | None:

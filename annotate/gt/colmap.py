@@ -13,7 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, image_size, limit, load_images, make_extra, natural_key
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    frame_sizes,
+    image_size,
+    limit,
+    load_images,
+    make_extra,
+    natural_key,
+)
 from stages.common.geometry import scale_intrinsics
 from stages.common.layout import Scene
 
@@ -105,6 +114,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         intrinsics=np.array(ks),
         images=images,
         sources=[im.name for im in imgs],
+        image_sizes=frame_sizes(paths, images),
         extra=make_extra(
             NAME,
             src,

@@ -16,6 +16,7 @@ import numpy as np
 from annotate.gt.base import (
     GTError,
     ReaderOptions,
+    frame_sizes,
     limit,
     list_images,
     load_images,
@@ -85,6 +86,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         intrinsics=np.repeat(k[None], n, axis=0),
         images=load_images(images, options),
         sources=[q.name for q in images],
+        image_sizes=frame_sizes(images, None),
         extra=make_extra(
             NAME,
             src,

@@ -11,7 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, first_dir, limit, load_images, make_extra, output_names
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    first_dir,
+    frame_sizes,
+    limit,
+    load_images,
+    make_extra,
+    output_names,
+)
 from stages.common.layout import Scene
 
 logger = logging.getLogger(__name__)
@@ -70,6 +79,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         intrinsics=np.array([e[1] for e in entries]),
         images=load_images(paths, options),
         sources=[p.name for p in paths],
+        image_sizes=frame_sizes(paths, None),
         extra=make_extra(
             NAME, src, intrinsics="gt", poses="gt", depth="none", pose_scale="metric", par_file=pars[0].name
         ),

@@ -19,7 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.gt.base import GTError, ReaderOptions, first_dir, list_images, load_images, make_extra, output_names
+from annotate.gt.base import (
+    GTError,
+    ReaderOptions,
+    first_dir,
+    frame_sizes,
+    list_images,
+    load_images,
+    make_extra,
+    output_names,
+)
 from stages.common.calib_files import middlebury_calib_from_json, parse_middlebury_calib
 from stages.common.layout import Scene
 
@@ -134,6 +143,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         images=images,
         depths=depths,
         sources=[p.name for p in paths[:n]],
+        image_sizes=frame_sizes(paths[:n], images),
         extra=make_extra(
             NAME,
             src,

@@ -21,6 +21,7 @@ import numpy as np
 from annotate.gt.base import (
     GTError,
     ReaderOptions,
+    frame_sizes,
     image_size,
     limit,
     load_images,
@@ -135,6 +136,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         intrinsics=ks_arr,
         images=images,
         sources=[p.name for p in paths],
+        image_sizes=frame_sizes(paths, images),
         extra=make_extra(
             NAME,
             src,

@@ -19,6 +19,7 @@ from annotate.gt.base import (
     ReaderOptions,
     find_image,
     first_dir,
+    frame_sizes,
     limit,
     list_images,
     load_images,
@@ -131,6 +132,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         images=images,
         depths=depths,
         sources=[p.name for p, _, _ in pairs],
+        image_sizes=frame_sizes([p for p, _, _ in pairs], images),
         extra=make_extra(
             NAME,
             src,

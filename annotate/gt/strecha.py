@@ -22,6 +22,7 @@ from annotate.gt.base import (
     check_image_sizes,
     find_image,
     first_dir,
+    frame_sizes,
     image_size,
     limit,
     load_images,
@@ -92,6 +93,7 @@ def _from_camera_files(src: Path, options: ReaderOptions) -> Scene:
         intrinsics=np.array(ks),
         images=images,
         sources=[p.name for p in paths],
+        image_sizes=frame_sizes(paths, images),
         extra=make_extra(
             NAME,
             src,
@@ -135,6 +137,7 @@ def _from_json(src: Path, path: Path, options: ReaderOptions) -> Scene:
         intrinsics=np.array(ks),
         images=images,
         sources=[p.name for p in paths],
+        image_sizes=frame_sizes(paths, images),
         extra=make_extra(
             NAME, src, intrinsics="gt", poses="gt", depth="none", pose_scale="metric", strecha_source="json"
         ),

@@ -47,6 +47,7 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         masks=head(scene.masks),
         dynamic_masks=head(scene.dynamic_masks),
         sources=head(scene.sources),
+        image_sizes=head(scene.image_sizes),
         ranking=None if scene.ranking is None else scene.ranking[:n, :n],
         extra=extra,
     )

@@ -47,6 +47,8 @@ class Scene:
     ``images``: list of (H, W, 3) uint8 RGB. ``depths``: (N, H, W) float32 or None.
     ``cam_from_worlds``: (N, 3, 4). ``intrinsics``: (N, 3, 3). Masks: (N, H, W) bool or None.
     ``sources``: per frame a source file name (str) or source frame index (int), or None.
+    ``image_sizes``: per frame the image's (width, height) in pixels, the size its intrinsics are in; None
+    when unknown (read without images and no image file to read a header from).
     """
 
     image_names: list[str]
@@ -59,6 +61,7 @@ class Scene:
     sources: list[str | int] | None = None
     ranking: np.ndarray | None = None
     extra: dict[str, object] = field(default_factory=dict)
+    image_sizes: list[tuple[int, int]] | None = None
 
     def __len__(self) -> int:
         return len(self.image_names)
@@ -69,10 +72,19 @@ class Scene:
             raise LayoutError(f"cam_from_worlds has shape {self.cam_from_worlds.shape}, expected ({n}, 3, 4)")
         if self.intrinsics.shape != (n, 3, 3):
             raise LayoutError(f"intrinsics has shape {self.intrinsics.shape}, expected ({n}, 3, 3)")
-        for name in ("images", "depths", "masks", "dynamic_masks", "sources"):
+        for name in ("images", "depths", "masks", "dynamic_masks", "sources", "image_sizes"):
             value = getattr(self, name)
             if value is not None and len(value) != n:
                 raise LayoutError(f"{name} has {len(value)} entries for {n} frames")
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) of an image file from its header, without decoding the pixels. Raises OSError when
+    the file cannot be read as an image."""
+    from PIL import Image  # a dependency of scikit-image; only the header is read
+
+    with Image.open(path) as im:
+        return int(im.width), int(im.height)
 
 
 def _atomic_dir(target: Path) -> Path:
@@ -182,6 +194,15 @@ def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool 
     depths = None
     if load_depths and (root / "depths").is_dir():
         depths = np.stack([read_depth_exr(root / "depths" / (Path(n).stem + ".exr")) for n in names])
+    if images is not None:
+        sizes: list[tuple[int, int]] | None = [(int(im.shape[1]), int(im.shape[0])) for im in images]
+    elif (root / "images").is_dir():
+        try:
+            sizes = [image_size(root / "images" / name) for name in names]
+        except OSError:
+            sizes = None
+    else:
+        sizes = None
     sources = json.loads((root / "sources.json").read_text()) if (root / "sources.json").exists() else None
     ranking = np.load(root / "ranking.npy") if (root / "ranking.npy").exists() else None
     extra = json.loads((root / "meta.json").read_text()) if (root / "meta.json").exists() else {}
@@ -196,6 +217,7 @@ def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool 
         sources=sources,
         ranking=ranking,
         extra=extra,
+        image_sizes=sizes,
     )
     scene.validate()
     return scene
