@@ -35,7 +35,6 @@ SFM = register_schema(
         pa.field("focal_sensitivity", pa.float64()),  # error rise at a 25 % wrong focal (null: focal given)
         pa.field("focal_uncertainty_pct", pa.float64()),  # largest predicted RMS focal error, % (null: focal given)
         pa.field("refine_dropped_share", pa.float64()),  # observations the robust final refinement dropped
-        pa.field("distortion_gain", pa.float64()),  # robust-cost rise with the distortion at zero (null: not tested)
         pa.field("failed_check", pa.string()),  # name of the first failed check (rejected rows)
         pa.field("failed_value", pa.float64()),
         pa.field("checks", pa.string()),  # JSON {check: value}

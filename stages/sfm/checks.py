@@ -321,14 +321,10 @@ def observation_errors(rec: pycolmap.Reconstruction) -> np.ndarray:
 
 
 def _adjusted_with_focal(
-    rec: pycolmap.Reconstruction,
-    factor: float,
-    function_tolerance: float = 1e-4,
-    num_threads: int = 1,
-    refine_distortion: bool = True,
+    rec: pycolmap.Reconstruction, factor: float, function_tolerance: float = 1e-4, num_threads: int = 1
 ) -> pycolmap.Reconstruction:
     """A copy of ``rec`` bundle-adjusted with every camera's focal length(s) scaled by ``factor`` and
-    held fixed (principal point fixed; poses, points and, when ``refine_distortion``, distortion refined). ``function_tolerance``:
+    held fixed (principal point fixed; poses, points and distortion refined). ``function_tolerance``:
     Ceres's relative cost decrease at which it stops; 1e-4 instead of COLMAP's 0 moved the statistic by
     under 0.5 % on the SfM benchmark's models (static-wide 1.732 -> 1.713, KITTI 1.0004 -> 0.9993) and took
     static-orbit's three adjustments from 0.51 to 0.19 s. ``num_threads``: Ceres threads (one is
@@ -341,7 +337,7 @@ def _adjusted_with_focal(
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = False
     opts.refine_principal_point = False
-    opts.refine_extra_params = refine_distortion
+    opts.refine_extra_params = True
     opts.print_summary = False
     opts.ceres.solver_options.function_tolerance = function_tolerance
     opts.ceres.solver_options.num_threads = num_threads
@@ -363,15 +359,9 @@ def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Recons
 
 
 def focal_sensitivity(
-    rec: pycolmap.Reconstruction,
-    factor: float = 1.25,
-    max_points: int = 1000,
-    num_threads: int = 1,
-    refine_distortion: bool = True,
+    rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 1000, num_threads: int = 1
 ) -> float:
     """min(median error at f / factor, at factor x f) / median error at f; see the module doc.
-    ``refine_distortion``: the distortion is free in the three adjustments (false when the model's was set to
-    zero, :mod:`stages.sfm.refine`).
 
     The three bundle adjustments run on at most ``max_points`` of the model's points, evenly spaced by
     point id (:func:`subsampled`; a median over thousands of observations does not need them all). On the SfM benchmark's
@@ -381,8 +371,7 @@ def focal_sensitivity(
     rec = subsampled(rec, max_points)
 
     def median_at(k: float) -> float:
-        adjusted = _adjusted_with_focal(rec, k, num_threads=num_threads, refine_distortion=refine_distortion)
-        return float(np.median(observation_errors(adjusted)))
+        return float(np.median(observation_errors(_adjusted_with_focal(rec, k, num_threads=num_threads))))
 
     base = median_at(1.0)
     off = [median_at(k) for k in (1 / factor, factor)]
@@ -390,24 +379,18 @@ def focal_sensitivity(
 
 
 def uncertainty_values(
-    rec: pycolmap.Reconstruction, intrinsics_estimated: bool, num_threads: int = 1, distortion_estimated: bool = True
+    rec: pycolmap.Reconstruction, intrinsics_estimated: bool, num_threads: int = 1
 ) -> dict[str, float]:
     """``rotation_uncertainty_deg`` and ``direction_uncertainty_deg``: the largest predicted RMS rotation
     and translation-direction error of a frame, degrees; with estimated intrinsics also
     ``focal_uncertainty_pct``, the largest predicted RMS focal-length error, percent
-    (:mod:`stages.sfm.uncertainty`). ``distortion_estimated``: with estimated intrinsics, the distortion is a
-    variable too (false when the refinement set it to zero). All inf when the covariance cannot be computed
-    (a rank-deficient model is not trusted)."""
+    (:mod:`stages.sfm.uncertainty`). All inf when the covariance cannot be computed (a rank-deficient model
+    is not trusted)."""
     keys = ["rotation_uncertainty_deg", "direction_uncertainty_deg"]
     if intrinsics_estimated:
         keys.append("focal_uncertainty_pct")
     try:
-        u = pose_uncertainty(
-            rec,
-            intrinsics_estimated,
-            num_threads=num_threads,
-            refine_distortion=intrinsics_estimated and distortion_estimated,
-        )
+        u = pose_uncertainty(rec, intrinsics_estimated, num_threads=num_threads)
     except CovarianceError:
         return dict.fromkeys(keys, float("inf"))
     values = {keys[0]: u.worst_rotation(), keys[1]: u.worst_direction()}

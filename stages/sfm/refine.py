@@ -18,23 +18,6 @@ and a frame the filter leaves with fewer than ``min_frame_observations`` and und
 deregistered: it counts against the registration check rather than keeping a pose that nothing holds.
 (The global mapper registers frames on fewer observations than that, 12 in one case; such a frame keeps
 its pose unless the filter takes half of them.)
-
-**Distortion only where the data need it.** With estimated intrinsics, after the first round's adjustment
-(with distortion free) the same observations are adjusted again at the same loss scale with every camera's
-distortion set to zero and held there. Only when that raises the robust cost by more than
-``distortion_min_gain`` (a share of the cost with distortion free) is the distortion put back, and the last
-round fits it; else the camera stays pinhole. Under a radial term the focal length and the scene's depth
-trade against the distortion along a shallow valley of the cost, and whatever the matches do not model
-(tracker drift, sub-pixel interpolation) pushes the solution along it. On our GT cases, all pinhole cameras,
-the distortion term lowered the cost by 0.00-0.53 % while it moved the focal length: the Middlebury temple
-ring (24 deg field of view) 1.51 % off with it (k1 = -0.18, 5 px at the corners) and 0.35 % without,
-``static-orbit`` 0.70 % against 0.22 %, fox (against its COLMAP reference) 0.65 % against 0.49 %, strecha
-and ``dynamic-people`` within 0.05 % either way. A lens whose distortion the frames see pays for it: on a
-synthesised 40-degree orbit whose observations reach the corners, k1 = 0.03 (7.7 px at the corners) lowers
-the cost by 10.7 % and is kept, at 0.029. What this gives up: a distortion that focal length and depth can
-absorb to within the threshold (on that orbit k1 = 0.01 and -0.03 cost 0.2-0.3 %) is modelled as a
-pinhole camera with a focal length and scene adjusted to mimic it (its cost within that share of the
-distorted fit's); ``distortion_min_gain = 0`` keeps every estimated distortion.
 """
 
 from __future__ import annotations
@@ -54,9 +37,7 @@ class RefineParams:
     of 1e-5 halved fox's two adjustments (2.4 -> 1.3 s) and moved its focal length by 0.01 px, the medians
     not at all. ``num_threads``: Ceres threads of the adjustments. Ceres's own default uses every core of
     the machine, and above 50,000 residuals (fox) two threads sum the reduced camera system in a varying
-    order, so that two runs differ in the last bits; one thread is bit-reproducible.
-    ``distortion_min_gain``: the relative robust-cost reduction that distortion must bring to be kept (module
-    doc); 0 keeps it always."""
+    order, so that two runs differ in the last bits; one thread is bit-reproducible."""
 
     rounds: int = 2
     filter_factor: float = 6.0
@@ -71,24 +52,19 @@ class RefineParams:
     refine_intrinsics: bool = True
     refine_principal_point: bool = False
     num_threads: int = 1
-    distortion_min_gain: float = 0.02
 
 
 @dataclass(frozen=True)
 class RefineReport:
     """``n_observations`` before the first round and ``scale_px``, their median reprojection error;
     ``n_dropped`` observations over all rounds; ``n_deregistered`` frames; ``median_error_px`` after the last
-    round; ``distortion_gain``: how much the last round's robust cost rose with every distortion parameter
-    at zero (a share; nan when not tested: known intrinsics, a model without distortion, the test off);
-    ``distortion_kept``: false when the distortion was set to zero (or the model has none to estimate)."""
+    round."""
 
     n_observations: int
     scale_px: float
     n_dropped: int
     n_deregistered: int
     median_error_px: float
-    distortion_gain: float = float("nan")
-    distortion_kept: bool = True
 
 
 def observation_residuals(
@@ -111,7 +87,11 @@ def observation_residuals(
     pid_a = np.asarray(pids, dtype=np.int64)
     iid_a = np.asarray(iids, dtype=np.int64)
     k_a = np.asarray(kidx, dtype=np.int64)
-    xy = np.array([rec.images[int(i)].points2D[int(k)].xy for i, k in zip(iid_a, k_a, strict=True)]).reshape(-1, 2)
+    xy = np.zeros((len(pid_a), 2))
+    for iid in np.unique(iid_a):
+        sel = np.flatnonzero(iid_a == iid)
+        points2d = rec.images[int(iid)].points2D
+        xy[sel] = [points2d[int(k)].xy for k in k_a[sel]]
     xyz = np.array([points[int(q)].xyz for q in pid_a]).reshape(-1, 3)
     return pid_a, iid_a, k_a, _errors(rec, iid_a, xy, xyz)
 
@@ -187,47 +167,6 @@ def _deregister_weak(rec: pycolmap.Reconstruction, before: dict[int, int], min_o
     return n
 
 
-def robust_cost(rec: pycolmap.Reconstruction, loss_scale_px: float) -> float:
-    """Sum over every observation of the Cauchy loss a^2 log(1 + e^2 / a^2) of its reprojection error e
-    (pixels; ``a`` = ``loss_scale_px``), the cost the refinement's adjustments minimise (up to Ceres's
-    factor 1/2); observations behind their camera are left out."""
-    err = observation_residuals(rec)[3]
-    err = err[err < 1e3]
-    a2 = loss_scale_px**2
-    return float(np.sum(a2 * np.log1p(err**2 / a2)))
-
-
-def has_distortion(rec: pycolmap.Reconstruction) -> bool:
-    """Some camera of ``rec`` has distortion parameters (extra parameters) in its model."""
-    return any(len(cam.extra_params_idxs()) for cam in rec.cameras.values())
-
-
-def _set_distortion(rec: pycolmap.Reconstruction, values: dict[int, np.ndarray] | None) -> dict[int, np.ndarray]:
-    """Set every camera's distortion parameters to ``values[camera_id]`` (None: zero); returns the old ones."""
-    old = {}
-    for camera_id, cam in rec.cameras.items():
-        idx = list(cam.extra_params_idxs())
-        params = np.array(cam.params, dtype=np.float64)
-        old[camera_id] = params[idx].copy()
-        params[idx] = 0.0 if values is None else values[camera_id]
-        cam.params = params
-    return old
-
-
-def _adjust(rec: pycolmap.Reconstruction, p: RefineParams, loss_scale: float, distortion: bool) -> None:
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = p.refine_intrinsics
-    opts.refine_extra_params = p.refine_intrinsics and distortion
-    opts.refine_principal_point = p.refine_principal_point
-    opts.print_summary = False
-    opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
-    opts.ceres.loss_function_scale = loss_scale
-    opts.ceres.solver_options.function_tolerance = p.function_tolerance
-    opts.ceres.solver_options.max_num_iterations = p.max_iterations
-    opts.ceres.solver_options.num_threads = p.num_threads
-    pycolmap.bundle_adjustment(rec, opts)
-
-
 def refine(rec: pycolmap.Reconstruction, p: RefineParams) -> RefineReport:
     """Refine ``rec`` in place (see the module doc) and report what was done."""
     scale, n_obs = median_error(rec, p.scale_points)
@@ -236,10 +175,8 @@ def refine(rec: pycolmap.Reconstruction, p: RefineParams) -> RefineReport:
     n_dropped = 0
     n_dereg = 0
     s = scale
-    gain, kept = float("nan"), True
-    test = p.refine_intrinsics and p.distortion_min_gain > 0 and has_distortion(rec)
     before = _observation_counts(rec)
-    for r in range(p.rounds):
+    for _ in range(p.rounds):
         threshold = float(np.clip(p.filter_factor * s, p.min_filter_px, p.max_filter_px))
         # deletes the observations beyond the threshold, and points left with one
         n_dropped += pycolmap.ObservationManager(rec).filter_points3D_with_large_reprojection_error(
@@ -248,22 +185,16 @@ def refine(rec: pycolmap.Reconstruction, p: RefineParams) -> RefineReport:
         n_dereg += _deregister_weak(rec, before, p.min_frame_observations)
         if rec.num_reg_images() < 2:
             break
-        loss_scale = max(p.loss_factor * s, p.min_loss_px)
-        _adjust(rec, p, loss_scale, distortion=kept)
-        if test and r == max(p.rounds - 2, 0):
-            # both fits on the same observations at the same loss scale, each adjusted to its optimum; the
-            # round after works on from the chosen one (a kept distortion is put back and adjusted again)
-            test = False
-            with_distortion = robust_cost(rec, loss_scale)
-            saved = _set_distortion(rec, None)
-            _adjust(rec, p, loss_scale, distortion=False)
-            gain = robust_cost(rec, loss_scale) / max(with_distortion, 1e-300) - 1.0
-            kept = gain > p.distortion_min_gain
-            if kept:
-                _set_distortion(rec, saved)
-                if p.rounds == 1:
-                    _adjust(rec, p, loss_scale, distortion=True)
+        opts = pycolmap.BundleAdjustmentOptions()
+        opts.refine_focal_length = p.refine_intrinsics
+        opts.refine_extra_params = p.refine_intrinsics
+        opts.refine_principal_point = p.refine_principal_point
+        opts.print_summary = False
+        opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+        opts.ceres.loss_function_scale = max(p.loss_factor * s, p.min_loss_px)
+        opts.ceres.solver_options.function_tolerance = p.function_tolerance
+        opts.ceres.solver_options.max_num_iterations = p.max_iterations
+        opts.ceres.solver_options.num_threads = p.num_threads
+        pycolmap.bundle_adjustment(rec, opts)
         s = median_error(rec, p.scale_points)[0]
-    if p.refine_intrinsics and not has_distortion(rec):
-        kept = False
-    return RefineReport(n_obs, scale, n_dropped, n_dereg, s, gain, kept)
+    return RefineReport(n_obs, scale, n_dropped, n_dereg, s)

@@ -79,8 +79,6 @@ class Config(StageConfig):
     refine_filter_factor: float = 6.0  #: refinement: drop observations beyond this many median errors
     refine_loss_factor: float = 3.0  #: refinement: Cauchy loss scale, in median errors
     refine_min_filter_px: float = 0.5  #: refinement: never drop observations within this many pixels
-    distortion_min_gain: float = 0.02  #: refinement: estimated distortion is kept only when setting it to zero
-    #: raises the robust cost by more than this share (else the camera is pinhole; 0 = always keep)
     min_registered_ratio: float = 0.995  #: check: registered / frames
     min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees
     max_fov_deg: float = 120.0  #: check
@@ -219,7 +217,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 14
+    version = 13
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -467,22 +465,11 @@ class SfmStage(Stage):
                     refine_intrinsics=focal_estimated,
                     refine_principal_point=cfg.refine_principal_point,
                     num_threads=cfg.num_threads,
-                    distortion_min_gain=cfg.distortion_min_gain,
                 ),
             )
             log.debug("%s model refined: %s", mapper, report)
-            values = self._measure(
-                rec,
-                n,
-                image_ids,
-                data,
-                focal_estimated,
-                poses_estimated=not poses_kept,
-                distortion_estimated=report.distortion_kept,
-            )
+            values = self._measure(rec, n, image_ids, data, focal_estimated, poses_estimated=not poses_kept)
         values["refine_dropped_share"] = report.n_dropped / max(1, report.n_observations)
-        if np.isfinite(report.distortion_gain):
-            values["distortion_gain"] = report.distortion_gain
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
 
     def _measure(
@@ -493,12 +480,10 @@ class SfmStage(Stage):
         data: Any,
         focal_estimated: bool,
         poses_estimated: bool = True,
-        distortion_estimated: bool = True,
     ) -> dict[str, float]:
         """The check values of ``rec``. ``poses_estimated``: false for an initialiser's poses kept as given
         (``sfm.refine = false``): the data did not make them, so their uncertainty under the data says
-        nothing about them and is not measured. ``distortion_estimated``: false when the refinement set the
-        distortion to zero; the focal checks then hold it there too."""
+        nothing about them and is not measured."""
         cams = chk.registered_cameras(rec)
         th = self.config.thresholds()
         witnesses = chk.pair_witnesses(
@@ -527,9 +512,7 @@ class SfmStage(Stage):
         )
         focal_uncertainty = None
         if wanted and poses_estimated and chk.first_failure(values, th) is None:
-            uncertainty = chk.uncertainty_values(
-                rec, focal_estimated, self.config.num_threads, distortion_estimated=distortion_estimated
-            )
+            uncertainty = chk.uncertainty_values(rec, focal_estimated, self.config.num_threads)
             # the focal value joins after focal_sensitivity, which is measured only while every other check
             # passes: a clip that both reject reads as a focal-sensitivity failure, with its hint
             focal_uncertainty = uncertainty.pop("focal_uncertainty_pct", None)
@@ -537,9 +520,7 @@ class SfmStage(Stage):
         # the costliest check (three bundle adjustments) runs only when the others pass; it does not
         # change how attempts rank, and a model failing another check is rejected anyway
         if focal_estimated and chk.first_failure(values, th) is None:
-            values["focal_sensitivity"] = chk.focal_sensitivity(
-                rec, num_threads=self.config.num_threads, refine_distortion=distortion_estimated
-            )
+            values["focal_sensitivity"] = chk.focal_sensitivity(rec, num_threads=self.config.num_threads)
         if focal_uncertainty is not None:
             values["focal_uncertainty_pct"] = focal_uncertainty
         return values

@@ -128,19 +128,13 @@ def _median_depth(rec: pycolmap.Reconstruction) -> float:
 
 
 def pose_uncertainty(
-    rec: pycolmap.Reconstruction,
-    refine_intrinsics: bool = True,
-    min_baseline: float = 0.05,
-    num_threads: int = 1,
-    refine_distortion: bool | None = None,
+    rec: pycolmap.Reconstruction, refine_intrinsics: bool = True, min_baseline: float = 0.05, num_threads: int = 1
 ) -> PoseUncertainty:
     """Pose uncertainty of every registered frame of ``rec``, which is not changed (the covariance is
     evaluated at its current parameters; nothing is optimised). ``refine_intrinsics``: focal length and extra
     parameters are variables (estimated intrinsics), else constant (a given calibration). ``min_baseline``:
     share of the median point depth under which a frame's centre is too close to the reference's for a
-    translation direction. ``num_threads``: Ceres threads (its default is every core).
-    ``refine_distortion``: the distortion parameters are variables (default: as ``refine_intrinsics``; false
-    for a model whose distortion the refinement set to zero and held, so that only the focal length is). Raises
+    translation direction. ``num_threads``: Ceres threads (its default is every core). Raises
     :class:`CovarianceError` when the covariance cannot be computed."""
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
@@ -148,8 +142,7 @@ def pose_uncertainty(
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = refine_intrinsics
-    distortion = refine_intrinsics if refine_distortion is None else refine_intrinsics and refine_distortion
-    options.refine_extra_params = distortion
+    options.refine_extra_params = refine_intrinsics
     options.refine_principal_point = False
     options.print_summary = False
     options.ceres.solver_options.num_threads = num_threads
@@ -202,7 +195,7 @@ def pose_uncertainty(
     if not refine_intrinsics:
         focal = {}
     elif focal_determined:
-        focal = _focal_pct(rec, cov, variance, distortion)
+        focal = _focal_pct(rec, cov, variance)
     else:
         focal = {camera_id: float("inf") for camera_id in rec.cameras}
     return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction, focal)
@@ -220,18 +213,15 @@ def _covariance(
     return pycolmap.estimate_ba_covariance(cov_options, rec, adjuster)
 
 
-def _focal_pct(
-    rec: pycolmap.Reconstruction, cov: pycolmap.BACovariance, variance: float, distortion: bool = True
-) -> dict[int, float]:
+def _focal_pct(rec: pycolmap.Reconstruction, cov: pycolmap.BACovariance, variance: float) -> dict[int, float]:
     """Predicted RMS error of each camera's focal length(s), percent (the larger of fx, fy). A camera's
-    covariance block lists its variable parameters in order, the constant principal point (and, unless
-    ``distortion``, the constant distortion parameters) left out."""
+    covariance block lists its variable parameters in order, the constant principal point left out."""
     out = {}
     for camera_id, cam in rec.cameras.items():
         block = cov.get_other_params_cov(cam.params)
         if block is None:  # no registered frame uses this camera, or its intrinsics are constant
             continue
-        constant = set(cam.principal_point_idxs()) | (set() if distortion else set(cam.extra_params_idxs()))
+        constant = set(cam.principal_point_idxs())
         variable = [k for k in range(len(cam.params)) if k not in constant]
         if len(variable) != block.shape[0]:
             raise CovarianceError(f"camera {camera_id}: {block.shape[0]} variable intrinsics, expected {len(variable)}")
