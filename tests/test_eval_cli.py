@@ -88,6 +88,7 @@ def test_eval_json_on_converted_cases(main, cases: tuple[Path, Path], capsys: py
     assert a["auc30"] == pytest.approx(100 * (2 * good + 28) / 30, abs=1e-6)
     assert a["rra5"] == pytest.approx(100.0) and a["rta5"] == pytest.approx(100.0)
     assert a["delta125"] is None and a["absrel"] is None and a["valid_fraction"] is None
+    assert a["focal_error_pct"] is None  # the prediction has no images, so no sizes to compare focal lengths at
 
     b = by_id[STEREO]
     assert b["auc3"] == pytest.approx(100.0) and b["registered_fraction"] == 1.0

@@ -1,8 +1,10 @@
-"""``annotate eval``: score predicted scenes against GT scenes (camera AUC, depth δ<1.25 / AbsRel).
+"""``annotate eval``: score predicted scenes against GT scenes (camera AUC, focal-length error, depth
+δ<1.25 / AbsRel).
 
 ``--pred DIR`` and ``--gt DIR`` each take one unified-layout scene or a folder of them; predictions are
-paired with GT scenes by directory name (then by the source named in their meta). Camera scores and δ are
-percentages, registered_fraction and valid_fraction are fractions (0..1), absrel is a ratio.
+paired with GT scenes by directory name (then by the source named in their meta). Camera scores, δ and
+the focal-length error (median relative error, each side's focal length in units of its own image size)
+are percentages, registered_fraction and valid_fraction are fractions (0..1), absrel is a ratio.
 """
 
 from __future__ import annotations
