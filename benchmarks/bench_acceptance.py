@@ -9,7 +9,8 @@ yield, then the verdicts:
 
 - every clip that should be rejected (synthetic presets whose expected verdict is not ACCEPT; the
   shared videos with cuts, animation, a screen recording or a static camera) is rejected;
-- every accepted clip with ground truth has AUC@30 >= 95 and, where the GT has depth, delta<1.25 >= 99 %.
+- every accepted clip with ground truth has AUC@30 >= 95, a focal length within 3 % of the GT's (the depth
+  error budget sfm's focal-uncertainty check holds to) and, where the GT has depth, delta<1.25 >= 99 %.
 
 Exit status 1 when a verdict fails. ``python benchmarks/bench_acceptance.py [--out DIR] [-j 2]``.
 """
@@ -143,6 +144,8 @@ def main() -> int:
         if outcome.accepted and m.auc30 is not None:
             if m.auc30 < 95:
                 problems.append(f"{src}: accepted with AUC@30 {m.auc30:.1f} < 95")
+            if m.focal_error_pct is not None and m.focal_error_pct > 3.0:
+                problems.append(f"{src}: accepted with a focal length {m.focal_error_pct:.2f} % off (> 3 %)")
             if m.delta125 is not None and m.delta125 < 99:
                 problems.append(f"{src}: accepted with delta<1.25 {m.delta125:.2f} % < 99 %")
     print("\nacceptance: " + ("PASS" if not problems else "FAIL"))
