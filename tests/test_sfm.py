@@ -93,6 +93,21 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
     assert (tmp_path / "colmap.log").stat().st_size > 0
 
 
+@pytest.mark.parametrize("kind", ["incremental", "global"])
+def test_both_mappers_keep_a_given_calibration_as_given(tmp_path, kind):
+    """Known intrinsics (a calib.txt) are held fixed by both mappers' bundle adjustments. The global mapper's
+    own adjustment refined them by default: KITTI's given focal length came back 6.8 % off (session 13)."""
+    gt, gt_ids, data = _synthetic(noise_px=0.5)
+    k = np.array([[505.0, 0.0, 319.5], [0.0, 505.0, 239.5], [0.0, 0.0, 1.0]])  # 1 % long and no k1: held anyway
+    camera = make_camera(640, 480, k)
+    given = np.array(camera.params)
+    ids = build_database(tmp_path / "db.db", data, camera)
+    params = MapperParams(kind=kind, refine_intrinsics=False, num_threads=2)
+    rec = run_mapper(tmp_path / "db.db", tmp_path, params, tmp_path / "colmap.log")[0]
+    assert rec.num_reg_images() == len(ids)
+    np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, given)
+
+
 def test_one_camera_per_frame_is_written_and_each_is_estimated(tmp_path):
     """A photo collection's database: one camera (and rig) per frame, in frame order; the mapper estimates
     each frame's focal length on its own (here all are 500 px, 0.5 px noise)."""

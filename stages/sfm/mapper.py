@@ -71,6 +71,12 @@ def global_options(p: MapperParams) -> pycolmap.GlobalPipelineOptions:
     o.num_threads = p.num_threads
     o.random_seed = p.seed
     o.multiple_models = True
+    # GLOMAP's bundle adjustment refines focal length and distortion unless told otherwise: a given
+    # calibration must stay as given (KITTI's calib.txt came back 6.8-8.2 % off before this)
+    ba = o.mapper.bundle_adjustment
+    ba.refine_focal_length = p.refine_intrinsics
+    ba.refine_extra_params = p.refine_intrinsics
+    ba.refine_principal_point = p.refine_principal_point
     return o
 
 

@@ -217,7 +217,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 13
+    version = 14
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
