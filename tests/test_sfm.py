@@ -21,7 +21,7 @@ from stages.sfm import checks
 from stages.sfm.database import build_database, make_camera
 from stages.sfm.export import pinhole_ours
 from stages.sfm.init import InitialiserError, ReferenceInitialiser, find_reference_scene
-from stages.sfm.mapper import MapperParams, run_mapper
+from stages.sfm.mapper import CalibrationChangedError, MapperParams, check_calibration_kept, run_mapper
 from stages.sfm.stage import MAPPER_CHECKS, _Attempt
 
 
@@ -106,6 +106,12 @@ def test_both_mappers_keep_a_given_calibration_as_given(tmp_path, kind):
     rec = run_mapper(tmp_path / "db.db", tmp_path, params, tmp_path / "colmap.log")[0]
     assert rec.num_reg_images() == len(ids)
     np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, given)
+    # the stage's guard: a model whose given camera changed is a failed row, never a label
+    check_calibration_kept(rec, [camera])
+    cam = next(iter(rec.cameras.values()))
+    cam.params = given * [1.0, 1.0 + 1e-6, 1.0, 1.0]
+    with pytest.raises(CalibrationChangedError, match="camera 1: given intrinsics"):
+        check_calibration_kept(rec, [camera])
 
 
 def test_one_camera_per_frame_is_written_and_each_is_estimated(tmp_path):

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import logging
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pycolmap
 
 from stages.base import StageError
@@ -19,6 +21,11 @@ log = logging.getLogger(__name__)
 
 class MapperError(StageError):
     """pycolmap raised while mapping."""
+
+
+class CalibrationChangedError(MapperError):
+    """A model's camera no longer has the intrinsics that were given as known (a mapper or an adjustment
+    refined what it was told to hold: a pipeline bug, not a property of the clip)."""
 
 
 @dataclass(frozen=True)
@@ -93,3 +100,17 @@ def run_mapper(db: Path, image_dir: Path, p: MapperParams, log_path: Path) -> li
     recs = list(models.values())
     recs.sort(key=lambda r: r.num_reg_images(), reverse=True)
     return recs
+
+
+def check_calibration_kept(rec: pycolmap.Reconstruction, given: Sequence[pycolmap.Camera]) -> None:
+    """Raise :class:`CalibrationChangedError` when a camera of ``rec`` has other parameters than the given
+    camera of its id (ids 1..n in the order of ``given``, as :func:`stages.sfm.database.build_database`
+    writes them). Run on every model whose intrinsics were known: a given calibration is a label the
+    pipeline must pass on unchanged (the global mapper once refined KITTI's by 6.8-8.2 %)."""
+    for camera_id, cam in rec.cameras.items():
+        want = np.asarray(given[camera_id - 1].params, dtype=np.float64)
+        got = np.asarray(cam.params, dtype=np.float64)
+        if want.shape != got.shape or not np.allclose(got, want, rtol=1e-12, atol=1e-9):
+            raise CalibrationChangedError(
+                f"camera {camera_id}: given intrinsics {want.tolist()}, the model has {got.tolist()}"
+            )

@@ -33,7 +33,7 @@ from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
-from stages.sfm.mapper import MapperParams, run_mapper
+from stages.sfm.mapper import MapperParams, check_calibration_kept, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
 from stages.sfm.two_view import two_view_initialisation
@@ -312,7 +312,17 @@ class SfmStage(Stage):
         movers = has_movers(upstream, cfg.movers_min_masked)
 
         def attempt(mapper: str, models: list[pycolmap.Reconstruction], init: str = "essential") -> _Attempt:
-            return self._attempt(mapper, models, n, image_ids, data, focal_estimated, log_path, init)
+            return self._attempt(
+                mapper,
+                models,
+                n,
+                image_ids,
+                data,
+                focal_estimated,
+                log_path,
+                init,
+                None if focal_estimated else cameras,
+            )
 
         best: _Attempt | None = None
         if not use_ff and n == 2:
@@ -448,7 +458,10 @@ class SfmStage(Stage):
         focal_estimated: bool,
         log_path: Path,
         init: str = "essential",
+        given_cameras: list[pycolmap.Camera] | None = None,
     ) -> _Attempt:
+        """Refine and measure the largest of ``models``. ``given_cameras``: the known cameras (intrinsics
+        from the input or a reference), which the model must still have after mapping and refinement."""
         rec = models[0] if models and models[0].num_reg_images() >= 2 else None
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
@@ -468,6 +481,8 @@ class SfmStage(Stage):
                 ),
             )
             log.debug("%s model refined: %s", mapper, report)
+            if given_cameras is not None:
+                check_calibration_kept(rec, given_cameras)
             values = self._measure(rec, n, image_ids, data, focal_estimated, poses_estimated=not poses_kept)
         values["refine_dropped_share"] = report.n_dropped / max(1, report.n_observations)
         return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
