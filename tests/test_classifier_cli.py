@@ -30,7 +30,7 @@ def quality_row(clip_id: str, features: dict, kind: str, scene_dir: str | None =
         "stage": "quality",
         "stage_version": 1,
         "config_hash": "0" * 16,
-        "source": f"/videos/{clip_id}.mp4",
+        "source": f"videos/{clip_id}.mp4",
         "status": "ok" if good else "rejected",
         "reason": None if good else "field of view 150 deg outside [30.0, 120.0]",
         "started_at": dt.datetime(2026, 1, 1, tzinfo=dt.UTC),

@@ -58,7 +58,7 @@ def cases(main, shared_data: Path, tmp_path: Path) -> tuple[Path, Path]:
             cam_from_worlds=cams,
             intrinsics=gt.intrinsics,
             sources=[Path(n).with_suffix(".jpg").name for n in gt.sources],
-            extra={"source": f"/videos/{STRECHA}"},
+            extra={"source": f"videos/{STRECHA}"},
         ),
     )
 

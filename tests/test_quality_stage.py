@@ -23,7 +23,7 @@ from stages.common.geometry import project, unproject_depth
 from stages.common.layout import Scene, write_scene
 from stages.quality.stage import Config, QualityStage
 
-CLIP = ClipInput(clip_id="c0", source="/videos/orbit.mp4")
+CLIP = ClipInput(clip_id="c0", source="videos/orbit.mp4")
 SFM_ROW = {
     "registered_ratio": 1.0,
     "fov_deg": 65.0,
