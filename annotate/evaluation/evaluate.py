@@ -37,10 +37,11 @@ CLIP_METRIC_KEYS = (
 class ClipMetrics:
     """One clip's scores. Camera scores (auc*, rra5, rta5) and delta125 are percentages (0..100);
     focal_error_pct is the median relative focal-length error of the frames in common, percent (None
-    where either side's image sizes are unknown); absrel is a plain ratio; registered_fraction (universe frames the prediction has) and valid_fraction (pixels of the
-    evaluated frames where the predicted depth is valid) are fractions (0..1). None = not applicable
-    (fewer than 2 universe frames; no GT depth, no predicted depth, or no frame in common). ``stage`` names where the prediction came from
-    ("pred" for a scene given directly) or the stage that rejected the clip."""
+    where either side's image sizes are unknown); absrel is a plain ratio; registered_fraction (universe
+    frames the prediction has) and valid_fraction (pixels of the evaluated frames where the predicted depth
+    is valid) are fractions (0..1). None = not applicable (fewer than 2 universe frames; no GT depth, no
+    predicted depth, or no frame in common). ``stage`` names where the prediction came from ("pred" for a
+    scene given directly) or the stage that rejected the clip."""
 
     clip_id: str
     accepted: bool

@@ -80,13 +80,14 @@ def read(src: Path, options: ReaderOptions) -> Scene:
     images, idx = images[:n], idx[:n]
     cams = cam0_from_world[idx].copy()
     cams[:, :, 3] += offset
+    decoded = load_images(images, options)
     return Scene(
         image_names=output_names([q.stem for q in images]),
         cam_from_worlds=cams,
         intrinsics=np.repeat(k[None], n, axis=0),
-        images=load_images(images, options),
+        images=decoded,
         sources=[q.name for q in images],
-        image_sizes=frame_sizes(images, None),
+        image_sizes=frame_sizes(images, decoded),
         extra=make_extra(
             NAME,
             src,

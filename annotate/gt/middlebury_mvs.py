@@ -73,13 +73,14 @@ def read(src: Path, options: ReaderOptions) -> Scene:
         if p is None:
             raise GTError(f"{pars[0]}: image {name} not found in {[str(d) for d in folders]}")
         paths.append(p)
+    images = load_images(paths, options)
     return Scene(
         image_names=output_names([p.stem for p in paths]),
         cam_from_worlds=np.array([e[2] for e in entries]),
         intrinsics=np.array([e[1] for e in entries]),
-        images=load_images(paths, options),
+        images=images,
         sources=[p.name for p in paths],
-        image_sizes=frame_sizes(paths, None),
+        image_sizes=frame_sizes(paths, images),
         extra=make_extra(
             NAME, src, intrinsics="gt", poses="gt", depth="none", pose_scale="metric", par_file=pars[0].name
         ),
