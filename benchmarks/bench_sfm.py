@@ -39,6 +39,8 @@ REAL = {
     "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}),
     "kitti_odometry_seq_a": ("image_l", {}),
     "instant_ngp_fox": ("images", {}),
+    # 100 frames of a slow indoor walk (ingest keeps 64 at 640x480): long, dense tracks, our slowest case
+    "icl_nuim_livingroom1_clean_open3d": ("image", {}),
 }
 SYNTH = ("static-orbit", "static-forward", "static-wide", "dynamic-people")
 #: photo collections without GT (photos of several sizes: one camera per photo everywhere); scored by the
