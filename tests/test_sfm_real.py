@@ -186,7 +186,11 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
     import pycolmap
 
     images = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
-    rows = run_case(tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0}}, "ingest,prefilter,masks,matches,sfm")
+    # one thread: the telephoto photos' focal lengths are weakly held, and on 2 threads (adjustments summed in
+    # a varying order) one run in ten put their median 2.7 % off the reference (session 14)
+    rows = run_case(
+        tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0, "num_threads": 1}}, "ingest,prefilter,masks,matches,sfm"
+    )
     assert rows["prefilter"][0]["status"] == "ok", rows["prefilter"][0]["reason"]
     if REAL_MASKS:  # photos of 8 sizes: people boxes only, no frame-to-frame motion masks
         assert rows["masks"][0]["status"] == "ok", rows["masks"][0]["error"]
