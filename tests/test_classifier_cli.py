@@ -106,11 +106,11 @@ def _metrics(clip_id: str, auc3: float | None, delta: float | None) -> ClipMetri
 
 def test_labels_from_gt(tmp_path, monkeypatch):
     results = [
-        (ClipOutcome("a", "/v/a.mp4", True, "quality", None, None, None), _metrics("a", 92.0, 99.5)),
-        (ClipOutcome("b", "/v/b.mp4", True, "quality", None, None, None), _metrics("b", 92.0, 95.0)),
-        (ClipOutcome("c", "/v/c.mp4", True, "sfm", None, None, None), _metrics("c", 40.0, None)),
-        (ClipOutcome("d", "/v/d.mp4", True, "sfm", None, None, None), _metrics("d", 85.0, None)),
-        (ClipOutcome("e", "/v/e.mp4", True, "sfm", None, None, None), _metrics("e", None, None)),
+        (ClipOutcome("a", "videos/a.mp4", True, "quality", None, None, None), _metrics("a", 92.0, 99.5)),
+        (ClipOutcome("b", "videos/b.mp4", True, "quality", None, None, None), _metrics("b", 92.0, 95.0)),
+        (ClipOutcome("c", "videos/c.mp4", True, "sfm", None, None, None), _metrics("c", 40.0, None)),
+        (ClipOutcome("d", "videos/d.mp4", True, "sfm", None, None, None), _metrics("d", 85.0, None)),
+        (ClipOutcome("e", "videos/e.mp4", True, "sfm", None, None, None), _metrics("e", None, None)),
     ]
     monkeypatch.setattr("annotate.evaluation.workdir.evaluate_workdir", lambda w, g: results)
     out = tmp_path / "labels.csv"
