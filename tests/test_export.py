@@ -221,8 +221,8 @@ def test_ranking_by_hand() -> None:
 def test_scene_names() -> None:
     assert base_scene_name("/d/strecha_fountain_p11/images") == "strecha_fountain_p11"
     assert base_scene_name("/d/kitti/seq_a/image_l") == "seq_a"
-    assert base_scene_name("/v/My Clip (2).mp4") == "My_Clip_2"
-    assert base_scene_name("/v/shards.mp4") == "shards_scene"
+    assert base_scene_name("videos/My Clip (2).mp4") == "My_Clip_2"
+    assert base_scene_name("videos/shards.mp4") == "shards_scene"
 
 
 def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
@@ -242,14 +242,14 @@ def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
 def test_shard_rollover_and_stale_shards(tmp_path: Path) -> None:
     up = build_upstream(tmp_path / "up")
     out = tmp_path / "out"
-    many = export_clip(tmp_path, up, "/v/s.mp4", out, shard_max_mb=0.02, shard_depth_format="npy").columns
+    many = export_clip(tmp_path, up, "videos/s.mp4", out, shard_max_mb=0.02, shard_depth_format="npy").columns
     assert len(many["shard_paths"]) >= 3  # ~20 kB per frame: a new shard after every frame or two
     keys = [s["__key__"] for s in wds.WebDataset(many["shard_paths"], shardshuffle=False)]
     assert keys == [f"s/{i:05d}" for i in range(5)]
     sample = next(iter(wds.WebDataset(many["shard_paths"][:1], shardshuffle=False).decode()))
     depth0 = read_scene(out / "s").depths[0]
     assert sample["depth.npy"].dtype == np.float32 and np.array_equal(sample["depth.npy"], depth0)
-    one = export_clip(tmp_path, up, "/v/s.mp4", out).columns
+    one = export_clip(tmp_path, up, "videos/s.mp4", out).columns
     assert len(one["shard_paths"]) == 1 and sorted(p.name for p in (out / "shards").iterdir()) == ["s-000000.tar"]
 
 
@@ -257,7 +257,7 @@ def test_jpg_export_reads_back_through_the_trainer(tmp_path: Path) -> None:
     from annotate.trainer.data import SceneSource
 
     up = build_upstream(tmp_path / "up")
-    cols = export_clip(tmp_path, up, "/v/j.mp4", tmp_path / "out", image_format="jpg").columns
+    cols = export_clip(tmp_path, up, "videos/j.mp4", tmp_path / "out", image_format="jpg").columns
     assert sorted(p.name for p in (tmp_path / "out" / "j" / "images").iterdir())[0] == "00000.jpg"
     keys = set(next(iter(wds.WebDataset(cols["shard_paths"], shardshuffle=False))))
     assert {"jpg", "depth.exr", "mask.png", "json"} <= keys and "png" not in keys
@@ -269,13 +269,13 @@ def test_jpg_export_reads_back_through_the_trainer(tmp_path: Path) -> None:
 
 def test_bad_input_and_config(tmp_path: Path) -> None:
     with pytest.raises(ExportInputError):
-        export_clip(tmp_path, {"sfm": tmp_path / "nothing"}, "/v/x.mp4", tmp_path / "out")
+        export_clip(tmp_path, {"sfm": tmp_path / "nothing"}, "videos/x.mp4", tmp_path / "out")
     with pytest.raises(ConfigError):
         Config.from_dict({"export_root": "x"})
     with pytest.raises(ValueError):
         Config(shard_max_mb=0)
     rejected = export_clip(
-        tmp_path, build_upstream(tmp_path / "up", depth=False), "/v/x.mp4", tmp_path / "o", min_frames=6
+        tmp_path, build_upstream(tmp_path / "up", depth=False), "videos/x.mp4", tmp_path / "o", min_frames=6
     )
     assert rejected.status == "rejected" and "5 frame(s)" in rejected.reason
 
