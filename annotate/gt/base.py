@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from stages.common.geometry import invert_pose
+from stages.common.layout import frame_sizes as layout_frame_sizes
 from stages.common.layout import image_size as layout_image_size
 
 logger = logging.getLogger(__name__)
@@ -115,13 +116,13 @@ def image_size(path: Path) -> tuple[int, int]:
 
 
 def frame_sizes(paths: Sequence[Path], images: Sequence[np.ndarray] | None) -> list[tuple[int, int]] | None:
-    """Per frame the (width, height) of its image: from the decoded ``images`` when loaded, else from the
-    files' headers; None when some file is missing (a model read without its images)."""
-    if images is not None:
-        return [(int(im.shape[1]), int(im.shape[0])) for im in images]
-    if not all(Path(p).is_file() for p in paths):
-        return None
-    return [image_size(Path(p)) for p in paths]
+    """:func:`stages.common.layout.frame_sizes` (from ``images`` when loaded, else the files' headers; None
+    when some file is missing, as for a model read without its images), with an unreadable image as a
+    :class:`GTError`."""
+    try:
+        return layout_frame_sizes(paths, images)
+    except OSError as exc:
+        raise GTError(f"cannot read the image sizes of {len(paths)} frames ({exc})") from exc
 
 
 def load_images(paths: Sequence[Path], options: ReaderOptions) -> list[np.ndarray] | None:

@@ -87,6 +87,19 @@ def image_size(path: str | Path) -> tuple[int, int]:
         return int(im.width), int(im.height)
 
 
+def frame_sizes(
+    paths: Sequence[str | Path], images: Sequence[np.ndarray] | None = None
+) -> list[tuple[int, int]] | None:
+    """Per frame the (width, height) of its image: from the decoded (H, W, 3) ``images`` when given, else from
+    the headers of the files ``paths``; None when some file is missing. Raises OSError for a file that
+    cannot be read as an image."""
+    if images is not None:
+        return [(int(im.shape[1]), int(im.shape[0])) for im in images]
+    if not all(Path(q).is_file() for q in paths):
+        return None
+    return [image_size(q) for q in paths]
+
+
 def _atomic_dir(target: Path) -> Path:
     tmp = target.parent / f".{target.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir(parents=True)
@@ -194,14 +207,9 @@ def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool 
     depths = None
     if load_depths and (root / "depths").is_dir():
         depths = np.stack([read_depth_exr(root / "depths" / (Path(n).stem + ".exr")) for n in names])
-    if images is not None:
-        sizes: list[tuple[int, int]] | None = [(int(im.shape[1]), int(im.shape[0])) for im in images]
-    elif (root / "images").is_dir():
-        try:
-            sizes = [image_size(root / "images" / name) for name in names]
-        except OSError:
-            sizes = None
-    else:
+    try:
+        sizes = frame_sizes([root / "images" / name for name in names], images)
+    except OSError:
         sizes = None
     sources = json.loads((root / "sources.json").read_text()) if (root / "sources.json").exists() else None
     ranking = np.load(root / "ranking.npy") if (root / "ranking.npy").exists() else None
