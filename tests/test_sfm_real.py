@@ -109,6 +109,24 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
 
 
 @pytest.mark.slow
+def test_a_slow_walk_is_mapped_on_keyframes_and_stays_accurate(shared_data, tmp_path):
+    """ICL-NUIM's living room, 64 frames of a slow walk: the incremental mapper maps 23 keyframes and the
+    other frames are registered against them (sfm 6-8 s instead of 14-22 s). Measured in session 15: AUC@3
+    96.3, focal length 0.73 % off; mapping every frame gave 96.2 and 0.70 %."""
+    from annotate.gt import ReaderOptions, read_gt
+
+    case = "icl_nuim_livingroom1_clean_open3d"
+    rows = run_case(tmp_path / "w", shared_data / case / "image", {})
+    (row,) = rows["sfm"]
+    assert row["status"] == "ok", row["reason"]
+    assert row["registered_ratio"] == 1.0 and row["mapper"] == "incremental"
+    assert 10 <= row["n_keyframes"] <= row["n_frames"] // 2
+    m = score(tmp_path / "w", row, read_gt(shared_data / case, options=ReaderOptions(load_images=False)))
+    assert m.auc3 >= 94.0 and m.auc30 >= 99.0
+    assert m.focal_error_pct < 1.5, m.focal_error_pct
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(not REAL_MASKS, reason="needs the masks stage (movers trigger the cross-check)")
 def test_a_witness_mapper_that_fails_on_one_seed_gets_another(shared_data, tmp_path):
     """KITTI as the acceptance run takes it (24 frames at 480 px; the pre-filter reads the street as Dynamic,

@@ -15,6 +15,7 @@ import pycolmap
 
 from stages.base import StageError
 from stages.common.colmap_logs import colmap_log
+from stages.sfm.keyframes import register_remaining
 
 log = logging.getLogger(__name__)
 
@@ -87,14 +88,46 @@ def global_options(p: MapperParams) -> pycolmap.GlobalPipelineOptions:
     return o
 
 
-def run_mapper(db: Path, image_dir: Path, p: MapperParams, log_path: Path) -> list[pycolmap.Reconstruction]:
-    """Models the mapper produced, largest (most registered images) first; empty if none."""
+def run_mapper(
+    db: Path, image_dir: Path, p: MapperParams, log_path: Path, keyframes: Sequence[str] | None = None
+) -> list[pycolmap.Reconstruction]:
+    """Models the mapper produced, largest (most registered images) first; empty if none.
+
+    ``keyframes`` (image names; incremental mapper only, the global one maps every frame): the mapper maps
+    those, then every other frame is registered against the largest model (:mod:`stages.sfm.keyframes`). When
+    some frame stays unregistered the whole clip is mapped again without keyframes, and the model with more
+    registered frames is kept (the keyframe model on a tie)."""
+    if p.kind != "incremental" or not keyframes:
+        return _map(db, image_dir, p, log_path, None)
+    recs = _map(db, image_dir, p, log_path, keyframes)
+    left = None
+    if recs:
+        with colmap_log(log_path):
+            try:
+                left = register_remaining(db, recs[0], incremental_options(p))
+            except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
+                raise MapperError(f"registering the frames between keyframes failed: {exc}") from exc
+        if left == 0:
+            return recs
+    log.info("keyframe model left %s frames unregistered; mapping every frame", "all" if left is None else left)
+    full = _map(db, image_dir, p, log_path, None)
+    if recs and (not full or recs[0].num_reg_images() >= full[0].num_reg_images()):
+        return recs
+    return full
+
+
+def _map(
+    db: Path, image_dir: Path, p: MapperParams, log_path: Path, image_names: Sequence[str] | None
+) -> list[pycolmap.Reconstruction]:
     with tempfile.TemporaryDirectory(prefix="sfm-") as tmp, colmap_log(log_path):
         try:
             if p.kind == "global":
                 models = pycolmap.global_mapping(str(db), str(image_dir), tmp, global_options(p))
             else:
-                models = pycolmap.incremental_mapping(str(db), str(image_dir), tmp, incremental_options(p))
+                o = incremental_options(p)
+                if image_names:
+                    o.image_names = list(image_names)
+                models = pycolmap.incremental_mapping(str(db), str(image_dir), tmp, o)
         except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
             raise MapperError(f"{p.kind} mapper failed: {exc}") from exc
     recs = list(models.values())

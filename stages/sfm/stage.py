@@ -27,12 +27,13 @@ from manifests.schemas.sfm import SFM
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import colmap_log
 from stages.common.movers import has_movers
-from stages.matches.io import read_matches
+from stages.matches.io import MatchesData, read_matches
 from stages.registry import register
 from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
+from stages.sfm.keyframes import KeyframeParams, select_keyframes
 from stages.sfm.mapper import MapperParams, check_calibration_kept, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
@@ -73,6 +74,12 @@ class Config(StageConfig):
     init_max_forward_motion: float = 1.0  #: incremental mapper: initial pair's largest forward share of baseline
     global_ba_growth: float = 1.4  #: incremental mapper: model growth (frames, points) between global BAs
     ba_skip_redundant_points: bool = True  #: incremental mapper: global BAs skip redundant 3D points
+    keyframes: bool = True  #: incremental mapper on a video: map keyframes, then register the frames between
+    #: them (stages.sfm.keyframes)
+    keyframe_min_frames: int = 10  #: keyframes: shorter clips are mapped whole
+    keyframe_max_gap: int = 4  #: keyframes: most frames from one keyframe to the next
+    keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
+    keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
     num_threads: int = 2  #: COLMAP threads
     seed: int = 0  #: RANSAC / mapper seed
     refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
@@ -217,7 +224,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 14
+    version = 15
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -301,6 +308,7 @@ class SfmStage(Stage):
             global_ba_growth=cfg.global_ba_growth,
             ba_skip_redundant_points=cfg.ba_skip_redundant_points,
         )
+        keyframes = self._keyframes(data)
         t = time.perf_counter()
         use_ff = cfg.init == "feed-forward" or (
             cfg.init == "auto" and cfg.initialiser != "none" and best_inliers < cfg.init_min_inliers
@@ -341,13 +349,13 @@ class SfmStage(Stage):
                 ]
                 best = attempt("two-view", recs)
         elif not use_ff:
-            best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path))
+            best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path, keyframes))
             other: _Attempt | None = None
             alt_params = replace(params, kind=cfg.fallback_mapper)
             if best.failure is not None and best.failure[0] in MAPPER_CHECKS and cfg.fallback_mapper != "none":
                 # A model that is incomplete or disagrees with its own two-view geometry gets a second opinion
                 # from the other mapper; the better-ranked attempt is kept.
-                alt = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
+                alt = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path, keyframes))
                 log.info(
                     "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
                 )
@@ -361,7 +369,7 @@ class SfmStage(Stage):
             if due and other is None:
                 # A passing model whose witnesses are not unanimous, or a clip with movers: the other mapper
                 # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
-                other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path))
+                other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path, keyframes))
             for retry in range(1, cfg.cross_check_retries + 1):
                 if not due or other is None or self._confirms(best, other, n):
                     break
@@ -377,7 +385,7 @@ class SfmStage(Stage):
                     0 if other.rec is None else other.rec.num_reg_images(),
                     again.seed,
                 )
-                other = attempt(other.mapper, run_mapper(db, frames_dir, again, log_path))
+                other = attempt(other.mapper, run_mapper(db, frames_dir, again, log_path, keyframes))
             if best.failure is None and other is not None:
                 if other.is_witness(th, n):
                     best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
@@ -404,6 +412,7 @@ class SfmStage(Stage):
             "init": best.init,
             "n_frames": n,
             "n_models": best.n_models,
+            "n_keyframes": len(keyframes) if keyframes and best.mapper == "incremental" else None,
             "intrinsics_source": source,
             "n_cameras": len(cameras),
             "movers": movers,
@@ -440,6 +449,17 @@ class SfmStage(Stage):
                 **columns,
             )
         return StageResult(columns=columns)
+
+    def _keyframes(self, data: MatchesData) -> list[str] | None:
+        """Names of the frames the incremental mapper maps first (a video only), or None for every frame."""
+        cfg = self.config
+        if not cfg.keyframes or not data.ordered:
+            return None
+        p = KeyframeParams(
+            cfg.keyframe_min_frames, cfg.keyframe_max_gap, cfg.keyframe_min_covisibility, cfg.keyframe_min_matches
+        )
+        idx = select_keyframes([len(k) for k in data.keypoints], data.matches, p)
+        return None if idx is None else [data.frames[i] for i in idx]
 
     def _confirms(self, best: _Attempt, other: _Attempt, n: int) -> bool:
         """``other`` can confirm ``best``: it is a witness and registered enough of ``best``'s frames."""
