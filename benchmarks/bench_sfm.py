@@ -13,7 +13,8 @@ and ``f``, the median focal-length error of the registered frames, percent (``an
 ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
 Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
-Clip names: synthetic presets (rendered into a temp dir) or shared-data cases; the Sacre-Coeur photo collection
+Clip names: synthetic presets (rendered into a temp dir; ``static-orbit@200`` renders 200 frames and keeps every
+one) or shared-data cases; the Sacre-Coeur photo collection
 (no GT: registered share only, AUC printed as nan) runs with one camera per photo in every column.
 """
 
@@ -340,9 +341,11 @@ def main(argv: list[str] | None = None) -> int:
                     shared_data() / name / folder,
                     read_gt(shared_data() / name, options=ReaderOptions(load_images=False)),
                 )
-            else:
-                paths = synth_clip(tmp / "synth", name, seed=0)
-                src, cfg = paths.video, {}
+            else:  # a preset, or PRESET@N: rendered at N frames, every one of them kept
+                preset, _, count = name.partition("@")
+                n = int(count) if count else None
+                paths = synth_clip(tmp / f"synth-{n or 'default'}", preset, seed=0, n_frames=n)
+                src, cfg = paths.video, ({"ingest": {"target_fps": None, "max_frames": n}} if n else {})
                 gt = read_scene(paths.gt, load_images=False, load_depths=False)
             cfg = {k: {**cfg.get(k, {}), **overrides.get(k, {})} for k in {*cfg, *overrides}}
             r = bench_clip(name, src, gt, cfg, tmp, not args.skip_baselines)

@@ -56,8 +56,9 @@ def select_keyframes(
     n = len(n_keypoints)
     if n < max(3, p.min_frames) or p.max_gap < 2:
         return None
-    frames, track_id, _ = build_tracks(n_keypoints, dict(matches))
-    seen = [np.unique(track_id[(frames == f) & (track_id >= 0)]) for f in range(n)]
+    _, track_id, _ = build_tracks(n_keypoints, dict(matches))
+    ends = np.cumsum(n_keypoints)
+    seen = [np.unique(t[t >= 0]) for t in np.split(track_id, ends[:-1])]  # each frame's tracks
     keys = [0]
     while keys[-1] < n - 1:
         a = keys[-1]

@@ -1,6 +1,6 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
 global mapper with one shared camera per clip (one per frame for a photo collection whose frames differ in
-size), optional initialisation from an initialiser (reference scene;
+size; on a video the incremental mapper maps keyframes first, :mod:`stages.sfm.keyframes`), optional initialisation from an initialiser (reference scene;
 a feed-forward network later), two-frame clips (a stereo pair) from their essential matrix instead
 (:mod:`stages.sfm.two_view`; COLMAP's mappers keep no two-frame model), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
 checks, and the registered frames exported as a unified-layout scene.
