@@ -87,3 +87,17 @@ def test_a_frame_the_keyframe_model_cannot_register_sends_the_clip_through_the_w
         recs = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=1), tmp_path / "c.log", keys)
     assert recs[0].num_reg_images() == 9
     assert "keyframe model left 1 frames unregistered; mapping every frame" in caplog.text
+
+
+def test_a_given_calibration_stays_as_given_through_the_frames_between_keyframes(tmp_path):
+    """The registration of the other frames and its global adjustment hold known intrinsics fixed, as both
+    mappers do (a calib.txt is a label passed on unchanged)."""
+    _, _, data = _synthetic(n_frames=12, n_points=400, noise_px=0.5)
+    k = np.array([[505.0, 0.0, 319.5], [0.0, 505.0, 239.5], [0.0, 0.0, 1.0]])  # 1 % long and no k1: held anyway
+    camera = make_camera(640, 480, k)
+    build_database(tmp_path / "db.db", data, camera)
+    keys = [*data.frames[::3], data.frames[-1]]
+    p = MapperParams(refine_intrinsics=False, num_threads=1)
+    rec = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log", keyframes=keys)[0]
+    assert rec.num_reg_images() == 12
+    np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, np.array(camera.params))
