@@ -5,6 +5,7 @@ frame; a frame that cannot be registered sends the clip through the whole mapper
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -39,6 +40,8 @@ def test_keyframes_skip_frames_only_as_far_as_direct_matches_reach():
     assert select_keyframes(*_chain(12, 300, reach=6, direct=150), p) == [0, 4, 8, 11]
     # too few direct matches: no frame is skipped, and every frame a keyframe means none
     assert select_keyframes(*_chain(12, 300, reach=4, direct=60), p) is None
+    # 7 of 12 frames would be keyframes: more than half, so the clip is mapped whole when half is the most
+    assert select_keyframes(*_chain(12, 300, reach=2, direct=150), replace(p, max_share=0.5)) is None
     # a clip shorter than min_frames is mapped whole
     assert select_keyframes(*_chain(4, 300, reach=4, direct=150), p) is None
 

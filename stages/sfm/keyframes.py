@@ -33,12 +33,15 @@ log = logging.getLogger(__name__)
 class KeyframeParams:
     """``min_frames``: shorter clips are mapped whole; ``max_gap``: most frames from one keyframe to the next;
     ``min_covisibility``: share of a keyframe's tracked keypoints whose track reaches the next keyframe;
-    ``min_matches``: verified matches the two keyframes must share directly."""
+    ``min_matches``: verified matches the two keyframes must share directly; ``max_share``: when more of the
+    clip's frames than this qualify as keyframes, the clip is mapped whole (the saving would be small, and on
+    ``dynamic-people`` seeds 2 and 3 skipping 1 frame of 24 cost 0.3 and 0.7 AUC@3)."""
 
     min_frames: int = 10
     max_gap: int = 4
     min_covisibility: float = 0.6
     min_matches: int = 100
+    max_share: float = 0.8
 
 
 def covisibility(tracks_a: np.ndarray, tracks_b: np.ndarray) -> float:
@@ -52,7 +55,7 @@ def select_keyframes(
     n_keypoints: Sequence[int], matches: Mapping[Pair, np.ndarray], p: KeyframeParams
 ) -> list[int] | None:
     """Indices of the keyframes of an ordered clip (the first and last frame always among them), or None when
-    every frame would be one (or the clip is shorter than ``p.min_frames``)."""
+    more than ``p.max_share`` of the frames would be one (or the clip is shorter than ``p.min_frames``)."""
     n = len(n_keypoints)
     if n < max(3, p.min_frames) or p.max_gap < 2:
         return None
@@ -68,7 +71,7 @@ def select_keyframes(
             if direct >= p.min_matches and covisibility(seen[a], seen[c]) >= p.min_covisibility:
                 nxt = c
         keys.append(nxt)
-    return keys if len(keys) < n else None
+    return keys if len(keys) <= p.max_share * n else None
 
 
 def register_remaining(

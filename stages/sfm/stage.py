@@ -80,6 +80,7 @@ class Config(StageConfig):
     keyframe_max_gap: int = 4  #: keyframes: most frames from one keyframe to the next
     keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
     keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
+    keyframe_max_share: float = 0.8  #: keyframes: when more of the frames qualify, the clip is mapped whole
     num_threads: int = 2  #: COLMAP threads
     seed: int = 0  #: RANSAC / mapper seed
     refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
@@ -456,7 +457,11 @@ class SfmStage(Stage):
         if not cfg.keyframes or not data.ordered:
             return None
         p = KeyframeParams(
-            cfg.keyframe_min_frames, cfg.keyframe_max_gap, cfg.keyframe_min_covisibility, cfg.keyframe_min_matches
+            cfg.keyframe_min_frames,
+            cfg.keyframe_max_gap,
+            cfg.keyframe_min_covisibility,
+            cfg.keyframe_min_matches,
+            cfg.keyframe_max_share,
         )
         idx = select_keyframes([len(k) for k in data.keypoints], data.matches, p)
         return None if idx is None else [data.frames[i] for i in idx]
