@@ -41,7 +41,7 @@ class KeyframeParams:
     max_gap: int = 4
     min_covisibility: float = 0.6
     min_matches: int = 100
-    max_share: float = 0.8
+    max_share: float = 0.9
 
 
 def covisibility(tracks_a: np.ndarray, tracks_b: np.ndarray) -> float:

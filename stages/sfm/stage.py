@@ -80,7 +80,7 @@ class Config(StageConfig):
     keyframe_max_gap: int = 4  #: keyframes: most frames from one keyframe to the next
     keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
     keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
-    keyframe_max_share: float = 0.8  #: keyframes: when more of the frames qualify, the clip is mapped whole
+    keyframe_max_share: float = 0.9  #: keyframes: when more of the frames qualify, the clip is mapped whole
     num_threads: int = 2  #: COLMAP threads
     seed: int = 0  #: RANSAC / mapper seed
     refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
