@@ -15,7 +15,6 @@ pairs between keyframes, and KLT matches link neighbouring frames only); when no
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +24,6 @@ import pycolmap
 
 from stages.matches.features import Pair
 from stages.matches.tracks import build_tracks
-
-log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
 global mapper with one shared camera per clip (one per frame for a photo collection whose frames differ in
-size; on a video the incremental mapper maps keyframes first, :mod:`stages.sfm.keyframes`), optional initialisation from an initialiser (reference scene;
-a feed-forward network later), two-frame clips (a stereo pair) from their essential matrix instead
-(:mod:`stages.sfm.two_view`; COLMAP's mappers keep no two-frame model), a robust final refinement of every model (:mod:`stages.sfm.refine`), heuristic
-checks, and the registered frames exported as a unified-layout scene.
+size). On a long video the incremental mapper maps keyframes first and registers the frames between them
+(:mod:`stages.sfm.keyframes`). Optional initialisation from an initialiser (reference scene; a feed-forward
+network later); two-frame clips (a stereo pair) from their essential matrix instead (:mod:`stages.sfm.two_view`;
+COLMAP's mappers keep no two-frame model); a robust final refinement of every model (:mod:`stages.sfm.refine`),
+heuristic checks, and the registered frames exported as a unified-layout scene.
 
 Artifacts: ``database.db``, ``sparse/`` (COLMAP binary model), ``colmap.log``, ``scene/`` (undistorted images,
 PINHOLE intrinsics with pixel centres at integers, camera-from-world poses in OpenCV axes, sources) and
