@@ -100,7 +100,7 @@ def export_clip(tmp: Path, upstream: dict[str, Path], source: str, export_dir: P
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("export")
-    result = export_clip(tmp, build_upstream(tmp / "up"), "/data/strecha_fountain_p11/images", tmp / "out")
+    result = export_clip(tmp, build_upstream(tmp / "up"), "data/strecha_fountain_p11/images", tmp / "out")
     return tmp / "out", result.columns
 
 

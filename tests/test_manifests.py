@@ -22,7 +22,7 @@ def _row(clip: str, h: str = "h1", status: str = "ok", value: float = 1.0, t: in
         "stage": "toy",
         "stage_version": 1,
         "config_hash": h,
-        "source": f"/data/{clip}.mp4",
+        "source": f"videos/{clip}.mp4",
         "status": status,
         "reason": None,
         "error_type": None,
