@@ -15,7 +15,7 @@ pairs between keyframes, and KLT matches link neighbouring frames only); when no
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,14 +49,14 @@ def covisibility(tracks_a: np.ndarray, tracks_b: np.ndarray) -> float:
 
 
 def select_keyframes(
-    n_keypoints: Sequence[int], matches: Mapping[Pair, np.ndarray], p: KeyframeParams
+    n_keypoints: Sequence[int], matches: dict[Pair, np.ndarray], p: KeyframeParams
 ) -> list[int] | None:
     """Indices of the keyframes of an ordered clip (the first and last frame always among them), or None when
     more than ``p.max_share`` of the frames would be one (or the clip is shorter than ``p.min_frames``)."""
     n = len(n_keypoints)
     if n < max(3, p.min_frames) or p.max_gap < 2:
         return None
-    _, track_id, _ = build_tracks(n_keypoints, dict(matches))
+    _, track_id, _ = build_tracks(n_keypoints, matches)
     ends = np.cumsum(n_keypoints)
     seen = [np.unique(t[t >= 0]) for t in np.split(track_id, ends[:-1])]  # each frame's tracks
     keys = [0]
