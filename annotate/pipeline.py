@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from annotate.runner.budget import Budget
 from annotate.runner.executors import Executor, InlineExecutor, LocalExecutor, RayExecutor
 from stages.base import ConfigError, Stage
 from stages.registry import build_pipeline, load_builtin_stages, load_plugins, registered, resolve_selection
@@ -62,9 +63,21 @@ def select(spec: str, pipeline: Mapping[str, Stage]) -> list[str]:
     return resolve_selection(spec, {n: type(s) for n, s in pipeline.items()})
 
 
-def make_executor(kind: str, workers: int, ray_address: str | None = None, verbosity: int = -1) -> Executor:
+def make_executor(
+    kind: str,
+    workers: int,
+    ray_address: str | None = None,
+    verbosity: int = -1,
+    cpus: float | None = None,
+    memory_gb: float | None = None,
+) -> Executor:
+    """``local``: ``workers`` processes (0: this process) whose tasks together ask for at most ``cpus``
+    and ``memory_gb`` (default: the machine's); ``ray``: the cluster at ``ray_address`` or a new local one."""
     if kind == "local":
-        return InlineExecutor() if workers == 0 else LocalExecutor(workers, verbosity)
+        if workers == 0:
+            return InlineExecutor()
+        budget = Budget.of_machine(cpus, None if memory_gb is None else memory_gb * 1024)
+        return LocalExecutor(workers, verbosity, budget)
     if kind == "ray":
         return RayExecutor(ray_address, workers or None)
     raise ConfigError(f"unknown executor {kind!r} (local or ray)")

@@ -227,6 +227,25 @@ class Stage(abc.ABC):
             raise ConfigError(f"stage {self.name!r} expects a {self.Config.__name__}, got {type(config).__name__}")
         self.config = config
 
+    def task_resources(self) -> Resources:
+        """What one task of this stage asks of its executor under the current config: the class's
+        ``resources``, with the threads a config sets counted as cpus (stages with such a setting override
+        this). The local executor budgets these across its workers; Ray schedules by them."""
+        return self.resources
+
+    def with_threads(self, threads: int) -> Stage:
+        """This stage on at most ``threads`` CPU threads, for a task granted fewer CPUs than
+        :meth:`task_resources` asks (the local executor's budget). Threads must change only speed; stages
+        with a thread setting return a copy with it lowered. Default: the stage itself."""
+        return self
+
+    def _with_config(self, **changes: Any) -> Self:
+        """A shallow copy (state from :meth:`setup` shared) whose config has ``changes``."""
+        new = object.__new__(type(self))  # not copy.copy: pickling state (__getstate__) is the config only
+        new.__dict__.update(self.__dict__)
+        new.config = dataclasses.replace(self.config, **changes)
+        return new
+
     def identity(self) -> Mapping[str, Any]:
         """What besides the config decides this stage's output (e.g. the content hash of a model the
         config points at); part of the config hash, so changing it reruns the stage. Default: nothing."""

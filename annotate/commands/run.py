@@ -59,6 +59,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=min(4, os.cpu_count() or 1),
         help="local: worker processes (0 = run in this process); ray: CPUs of a new local instance",
     )
+    p.add_argument(
+        "--cpus",
+        type=float,
+        metavar="N",
+        help="local: CPUs the tasks in flight may ask for together (a stage's threads count as its CPUs; "
+        "default: this machine's)",
+    )
+    p.add_argument(
+        "--memory-gb",
+        type=float,
+        metavar="GB",
+        help="local: memory the tasks in flight may ask for together (default: this machine's)",
+    )
     p.add_argument("--ray-address", help="address of a running Ray cluster (e.g. auto); default: start a local one")
     p.add_argument(
         "--flush-seconds",
@@ -88,13 +101,18 @@ def run(args: argparse.Namespace) -> int:
         clips = parse_list(args.input)
     except (ConfigError, DAGError, InputListError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
+    for flag, value in (("--cpus", args.cpus), ("--memory-gb", args.memory_gb)):
+        if value is not None and not value > 0:
+            raise CLIError(f"{flag} must be positive, got {value}")
     workdir = Path(args.workdir).resolve()
     if not clips:
         raise CLIError(f"{args.input} lists no clips")
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         with workdir_lock(workdir):
-            executor = make_executor(args.executor, args.workers, args.ray_address, verbosity=-1)
+            executor = make_executor(
+                args.executor, args.workers, args.ray_address, verbosity=-1, cpus=args.cpus, memory_gb=args.memory_gb
+            )
             try:
                 driver = Driver(
                     pipeline,

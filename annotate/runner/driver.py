@@ -13,16 +13,17 @@ import logging
 import time
 from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from annotate.runner.budget import add as add_resources
 from annotate.runner.executors import Executor, WorkerLost
 from annotate.runner.progress import Progress
 from annotate.runner.task import Task, failed_row
 from manifests.parquet_io import read_latest, write_part
 from manifests.schema import COMMON_NAMES, Status, register_schema
-from stages.base import ClipInput, Stage, stable_hash
+from stages.base import ClipInput, Resources, Stage, stable_hash
 from stages.registry import ancestors
 
 log = logging.getLogger(__name__)
@@ -223,6 +224,33 @@ class Driver:
 
         progress = Progress(self.selected, todo, enabled=self.progress_enabled)
         in_flight: dict[Any, Task] = {}
+        # What each stage's task asks for, and what the tasks in flight were granted together: under a
+        # budget (the local pool) a task starts only with its memory and a CPU free, on the threads that
+        # are free (annotate.runner.budget), so the workers never oversubscribe the machine.
+        budget = self.executor.budget
+        needs = {name: self.pipeline[name].task_resources() for name in self.selected}
+        granted: dict[Any, Resources] = {}
+        in_use = Resources(cpus=0.0, gpus=0.0, memory_mb=0)
+        if budget is not None:
+            for name, need in needs.items():
+                if budget.exceeded_by(need):
+                    log.warning(
+                        "%s asks for %d MiB, more than the budget's %d MiB: its tasks run alone",
+                        name,
+                        need.memory_mb,
+                        budget.memory_mb,
+                    )
+
+        def start(task: Task, grant: Resources | None = None) -> None:
+            nonlocal in_use
+            grant = grant or needs[task.stage.name]
+            if grant.cpus < needs[task.stage.name].cpus:
+                task = replace(task, threads=max(1, int(grant.cpus)))
+            handle = self.executor.submit(task)
+            in_flight[handle] = task
+            granted[handle] = grant
+            in_use = add_resources(in_use, grant)
+
         # Tasks whose worker died. When a pool worker dies every task in flight is lost with it, so the
         # culprit is unknown: suspects are rerun one at a time, alone; a task lost while alone failed.
         suspects: deque[Task] = deque()
@@ -235,13 +263,17 @@ class Driver:
             while ready or in_flight or suspects:
                 if suspects and not in_flight:
                     solo = suspects.popleft()
-                    in_flight[self.executor.submit(solo)] = solo
+                    start(solo)
                 while solo is None and not suspects and ready and len(in_flight) < self.executor.slots:
-                    _, _, clip_id, name = heapq.heappop(ready)
-                    task = self._task(by_id[clip_id], name, rows)
-                    in_flight[self.executor.submit(task)] = task
+                    _, _, clip_id, name = ready[0]
+                    grant = None if budget is None else budget.grant(in_use, needs[name], alone=not in_flight)
+                    if budget is not None and grant is None:
+                        break  # the head waits for room: no smaller task overtakes it, so none starves
+                    heapq.heappop(ready)
+                    start(self._task(by_id[clip_id], name, rows), grant)
                 for handle in self.executor.wait(in_flight.keys(), timeout=1.0):
                     task = in_flight.pop(handle)
+                    in_use = add_resources(in_use, granted.pop(handle), -1)
                     was_solo, solo = task is solo, None if task is solo else solo
                     try:
                         row = self.executor.result(handle)

@@ -4,7 +4,9 @@ cannot tell them apart and both produce the same manifests.
 - :class:`InlineExecutor`: in the calling process, one task at a time (``--workers 0``; debugging).
 - :class:`LocalExecutor`: a process pool on this machine (``spawn`` start method, so no thread pool
   state of torch/OpenMP is inherited across fork). A worker that dies (segfault, OOM kill) breaks the
-  pool; the pool is rebuilt and the task is reported as lost so the driver can retry it.
+  pool; the pool is rebuilt and the task is reported as lost so the driver can retry it. Its
+  :class:`~annotate.runner.budget.Budget` (the machine's CPUs and memory unless given) caps what the tasks
+  in flight ask for together; the driver starts a task only when it fits.
 - :class:`RayExecutor`: Ray tasks with per-stage resource requests (cpus, gpus, memory).
 """
 
@@ -18,6 +20,7 @@ from collections.abc import Iterable
 from typing import Any, Protocol
 
 from annotate.logging_setup import setup_logging
+from annotate.runner.budget import Budget
 from annotate.runner.task import Task, execute
 
 log = logging.getLogger(__name__)
@@ -28,6 +31,12 @@ class WorkerLost(RuntimeError):
 
 
 class Executor(Protocol):
+    #: most tasks in flight at once
+    slots: int
+    #: what the tasks in flight may ask for together (``Stage.task_resources``); None: the executor
+    #: schedules by the requests itself (Ray) or runs one task at a time (inline)
+    budget: Budget | None
+
     def submit(self, task: Task) -> Any: ...
     def wait(self, handles: Iterable[Any], timeout: float) -> list[Any]: ...
     def result(self, handle: Any) -> dict[str, Any]: ...
@@ -43,6 +52,7 @@ class InlineExecutor:
     """Runs each task at submit time in this process."""
 
     slots = 1
+    budget = None
 
     def submit(self, task: Task) -> _Done:
         return _Done(execute(task))
@@ -70,12 +80,14 @@ def _init_worker(verbosity: int) -> None:
 
 
 class LocalExecutor:
-    """A pool of ``workers`` processes."""
+    """A pool of ``workers`` processes whose tasks together ask for at most ``budget`` (default: this
+    machine's CPUs and memory)."""
 
-    def __init__(self, workers: int, verbosity: int = -1) -> None:
+    def __init__(self, workers: int, verbosity: int = -1, budget: Budget | None = None) -> None:
         if workers < 1:
             raise ValueError("LocalExecutor needs at least one worker")
         self.slots = workers
+        self.budget = budget or Budget.of_machine()
         self._verbosity = verbosity
         self._pool: cf.ProcessPoolExecutor | None = None
 
@@ -120,7 +132,10 @@ class LocalExecutor:
 
 
 class RayExecutor:
-    """Ray tasks; connects to ``address`` or starts a private local instance bound to loopback."""
+    """Ray tasks; connects to ``address`` or starts a private local instance bound to loopback. Each task
+    asks Ray for its stage's :meth:`~stages.base.Stage.task_resources`."""
+
+    budget = None
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
         import ray
@@ -145,7 +160,7 @@ class RayExecutor:
         self._remote = ray.remote(execute)
 
     def submit(self, task: Task) -> Any:
-        res = task.stage.resources
+        res = task.stage.task_resources()
         return self._remote.options(
             num_cpus=res.cpus,
             num_gpus=res.gpus,

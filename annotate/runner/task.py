@@ -34,6 +34,8 @@ class Task:
     config_hash: str
     workdir: str
     upstream_rows: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: CPU threads granted when fewer than the stage asks for (the local budget); None: as configured
+    threads: int | None = None
 
     @property
     def key(self) -> tuple[str, str]:
@@ -112,6 +114,8 @@ def execute(task: Task) -> dict[str, Any]:
     }
     try:
         stage = _ready_stage(task)
+        if task.threads is not None:
+            stage = stage.with_threads(task.threads)
         result = stage.process(task.clip, task.upstream_rows, StageContext(workdir, tmp, upstream_dirs))
         if not isinstance(result, StageResult):
             raise TypeError(f"stage {task.stage.name!r} returned {type(result).__name__}, not StageResult")

@@ -13,7 +13,7 @@ import json
 import logging
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -162,6 +162,12 @@ class MatchesStage(Stage):
     Config = Config
     resources = Resources(cpus=2, memory_mb=3072)
     schema = MATCHES
+
+    def task_resources(self) -> Resources:
+        return replace(self.resources, cpus=float(self.config.threads))
+
+    def with_threads(self, threads: int) -> Stage:
+        return self if threads >= self.config.threads else self._with_config(threads=max(1, threads))
 
     def setup(self) -> None:
         self._lightglue: LightGlueBackend | None = None

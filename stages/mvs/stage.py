@@ -83,6 +83,8 @@ class Config(StageConfig):
             raise ValueError("mvs: window_radius must be >= 1, max_cost and max_cost_one_source > 0")
         if self.depth_min < 0 or self.depth_max < 0 or (self.depth_max and self.depth_max <= self.depth_min):
             raise ValueError("mvs: need 0 <= depth_min < depth_max (or both 0 for automatic)")
+        if self.threads < 0:
+            raise ValueError("mvs: threads must be >= 0 (0: the stage's cpus resource)")
 
     def patchmatch_options(self, device: str) -> PatchMatchOptions:
         """This config as solver options (the one place the mapping lives)."""
@@ -177,6 +179,16 @@ class MVSStage(Stage):
     Config = Config
     resources = Resources(cpus=1, gpus=0, memory_mb=4096)
     schema = MVS
+
+    def task_resources(self) -> Resources:
+        """CPU threads as configured (0: the class's cpus); a GPU when the backend needs one (COLMAP's
+        PatchMatch) or the device names CUDA (``auto`` asks for none and uses one when present)."""
+        cfg = self.config
+        gpu = cfg.backend == "colmap" or cfg.device.startswith("cuda")
+        return replace(self.resources, cpus=float(cfg.threads or self.resources.cpus), gpus=1.0 if gpu else 0.0)
+
+    def with_threads(self, threads: int) -> Stage:
+        return self if threads >= self.task_resources().cpus else self._with_config(threads=max(1, threads))
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg: Config = self.config  # type: ignore[assignment]

@@ -82,7 +82,7 @@ class Config(StageConfig):
     keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
     keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
     keyframe_max_share: float = 0.9  #: keyframes: when more of the frames qualify, the clip is mapped whole
-    num_threads: int = 2  #: COLMAP threads
+    num_threads: int = 2  #: COLMAP threads (and the task's cpus; 1 gives bit-reproducible models)
     seed: int = 0  #: RANSAC / mapper seed
     refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
     refine_filter_factor: float = 6.0  #: refinement: drop observations beyond this many median errors
@@ -117,6 +117,8 @@ class Config(StageConfig):
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
     def __post_init__(self) -> None:
+        if self.num_threads < 1:
+            raise ConfigError("sfm.num_threads must be >= 1 (it is also the task's cpus request)")
         if self.intrinsics == "reference" and not self.reference_root:
             raise ConfigError("sfm.intrinsics = 'reference' needs sfm.reference_root")
         if self.init == "feed-forward" and self.initialiser == "none":
@@ -232,6 +234,12 @@ class SfmStage(Stage):
     Config = Config
     resources = Resources(cpus=2, memory_mb=4096)
     schema = SFM
+
+    def task_resources(self) -> Resources:
+        return replace(self.resources, cpus=float(self.config.num_threads))
+
+    def with_threads(self, threads: int) -> Stage:
+        return self if threads >= self.config.num_threads else self._with_config(num_threads=max(1, threads))
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
