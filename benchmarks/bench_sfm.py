@@ -14,7 +14,7 @@ and ``f``, the median focal-length error of the registered frames, percent (``an
 
 Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
 Clip names: synthetic presets (rendered into a temp dir; ``static-orbit@200`` renders 200 frames and keeps every
-one) or shared-data cases; the Sacre-Coeur photo collection
+one; ``static-orbit~2`` renders seed 2 instead of 0) or shared-data cases; the Sacre-Coeur photo collection
 (no GT: registered share only, AUC printed as nan) runs with one camera per photo in every column.
 """
 
@@ -341,10 +341,11 @@ def main(argv: list[str] | None = None) -> int:
                     shared_data() / name / folder,
                     read_gt(shared_data() / name, options=ReaderOptions(load_images=False)),
                 )
-            else:  # a preset, or PRESET@N: rendered at N frames, every one of them kept
-                preset, _, count = name.partition("@")
+            else:  # a preset; PRESET@N: rendered at N frames, every one of them kept; PRESET~S: seed S
+                rest, _, seed = name.partition("~")
+                preset, _, count = rest.partition("@")
                 n = int(count) if count else None
-                paths = synth_clip(tmp / f"synth-{n or 'default'}", preset, seed=0, n_frames=n)
+                paths = synth_clip(tmp / f"synth-{n or 'default'}-{seed or 0}", preset, seed=int(seed or 0), n_frames=n)
                 src, cfg = paths.video, ({"ingest": {"target_fps": None, "max_frames": n}} if n else {})
                 gt = read_scene(paths.gt, load_images=False, load_depths=False)
             cfg = {k: {**cfg.get(k, {}), **overrides.get(k, {})} for k in {*cfg, *overrides}}

@@ -80,7 +80,9 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
     gt, gt_ids, data = _synthetic(noise_px=noise)
     camera = make_camera(640, 480)
     ids = build_database(tmp_path / "db.db", data, camera, two_view=two_view)
-    recs = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(kind=kind, num_threads=2), tmp_path / "colmap.log")
+    recs = run_mapper(
+        tmp_path / "db.db", tmp_path, MapperParams(kind=kind, num_threads=2), tmp_path / "colmap.log"
+    ).models
     rec = recs[0]
     assert rec.num_reg_images() == len(gt_ids)
     assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < max_err_deg
@@ -103,7 +105,7 @@ def test_both_mappers_keep_a_given_calibration_as_given(tmp_path, kind):
     given = np.array(camera.params)
     ids = build_database(tmp_path / "db.db", data, camera)
     params = MapperParams(kind=kind, refine_intrinsics=False, num_threads=2)
-    rec = run_mapper(tmp_path / "db.db", tmp_path, params, tmp_path / "colmap.log")[0]
+    rec = run_mapper(tmp_path / "db.db", tmp_path, params, tmp_path / "colmap.log").models[0]
     assert rec.num_reg_images() == len(ids)
     np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, given)
     # the stage's guard: a model whose given camera changed is a failed row, never a label
@@ -129,7 +131,7 @@ def test_one_camera_per_frame_is_written_and_each_is_estimated(tmp_path):
         db.close()
     with pytest.raises(ValueError, match="cameras for"):
         build_database(tmp_path / "db2.db", data, cams[:-1])
-    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log")[0]
+    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log").models[0]
     assert rec.num_reg_images() == len(gt_ids) and rec.num_cameras() == len(cams)
     assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < 0.3
     for cam in checks.registered_cameras(rec):
@@ -232,7 +234,7 @@ def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path
     length must cost clearly more reprojection error than the estimate (>= 1.3x the median)."""
     _, gt_ids, data = _synthetic(noise_px=0.5)
     ids = build_database(tmp_path / "db.db", data, make_camera(640, 480))
-    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log")[0]
+    rec = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=2), tmp_path / "colmap.log").models[0]
     errors = checks.observation_errors(rec)
     assert len(errors) == rec.compute_num_observations()
     assert np.mean(errors) == pytest.approx(rec.compute_mean_reprojection_error(), rel=1e-6)

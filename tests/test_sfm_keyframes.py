@@ -67,9 +67,12 @@ def test_mapping_keyframes_then_registering_the_rest_is_as_accurate_as_mapping_e
     gt, gt_ids, data = _synthetic(n_frames=12, n_points=400, noise_px=noise)
     ids = build_database(tmp_path / "db.db", data, make_camera(640, 480))
     p = MapperParams(num_threads=1)
-    full = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log")[0]
+    whole = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log")
+    full = whole.models[0]
     keys = [*data.frames[::3], data.frames[-1]]
-    rec = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log", keyframes=keys)[0]
+    run = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log", keyframes=keys)
+    rec = run.models[0]
+    assert (whole.n_keyframes, run.n_keyframes) == (None, 5)
     assert rec.num_reg_images() == 12
     err, err_full = (_max_relative_rotation_error(r, ids, gt, gt_ids) for r in (rec, full))
     assert err < (1e-3 if noise == 0 else 0.2)
@@ -87,9 +90,12 @@ def test_a_frame_the_keyframe_model_cannot_register_sends_the_clip_through_the_w
     build_database(tmp_path / "db.db", data, make_camera(640, 480))
     keys = [*data.frames[::2], data.frames[-1]]
     with caplog.at_level(logging.INFO, logger="stages.sfm.mapper"):
-        recs = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=1), tmp_path / "c.log", keys)
-    assert recs[0].num_reg_images() == 9
+        run = run_mapper(tmp_path / "db.db", tmp_path, MapperParams(num_threads=1), tmp_path / "c.log", keys)
+    assert run.models[0].num_reg_images() == 9
     assert "keyframe model left 1 frames unregistered; mapping every frame" in caplog.text
+    # the whole-clip model registers no more (frame 5 has too few matches for either), so the keyframe
+    # model is kept and the manifest's n_keyframes reports its keyframes
+    assert run.n_keyframes == len(keys)
 
 
 def test_a_given_calibration_stays_as_given_through_the_frames_between_keyframes(tmp_path):
@@ -101,6 +107,6 @@ def test_a_given_calibration_stays_as_given_through_the_frames_between_keyframes
     build_database(tmp_path / "db.db", data, camera)
     keys = [*data.frames[::3], data.frames[-1]]
     p = MapperParams(refine_intrinsics=False, num_threads=1)
-    rec = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log", keyframes=keys)[0]
+    rec = run_mapper(tmp_path / "db.db", tmp_path, p, tmp_path / "colmap.log", keyframes=keys).models[0]
     assert rec.num_reg_images() == 12
     np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, np.array(camera.params))

@@ -17,7 +17,7 @@ SFM = register_schema(
         pa.field("n_registered", pa.int64()),
         pa.field("registered_ratio", pa.float64()),
         pa.field("n_models", pa.int64()),  # models the mapper produced (the largest is kept)
-        pa.field("n_keyframes", pa.int64()),  # keyframes selected for the incremental mapper (null: every frame mapped)
+        pa.field("n_keyframes", pa.int64()),  # keyframes the kept model was first mapped on (null: every frame)
         pa.field("fov_deg", pa.float64()),  # field of view along the longer image side
         pa.field("focal_px", pa.float64()),  # mean of fx, fy (median over the cameras when one per frame)
         pa.field("distortion_ratio", pa.float64()),  # |r_distorted - r_undistorted| / r at the image corner

@@ -88,17 +88,27 @@ def global_options(p: MapperParams) -> pycolmap.GlobalPipelineOptions:
     return o
 
 
+@dataclass
+class MapperRun:
+    """What :func:`run_mapper` produced: ``models``, largest (most registered images) first, empty if none;
+    ``n_keyframes``: how many keyframes the largest model was first mapped on, None when it was mapped on
+    every frame (no keyframes, the global mapper, or the fallback's whole-clip model was kept)."""
+
+    models: list[pycolmap.Reconstruction]
+    n_keyframes: int | None = None
+
+
 def run_mapper(
     db: Path, image_dir: Path, p: MapperParams, log_path: Path, keyframes: Sequence[str] | None = None
-) -> list[pycolmap.Reconstruction]:
-    """Models the mapper produced, largest (most registered images) first; empty if none.
+) -> MapperRun:
+    """Map the clip in ``db``.
 
     ``keyframes`` (image names; incremental mapper only, the global one maps every frame): the mapper maps
     those, then every other frame is registered against the largest model (:mod:`stages.sfm.keyframes`). When
     some frame stays unregistered the whole clip is mapped again without keyframes, and the model with more
     registered frames is kept (the keyframe model on a tie)."""
     if p.kind != "incremental" or not keyframes:
-        return _map(db, image_dir, p, log_path, None)
+        return MapperRun(_map(db, image_dir, p, log_path, None))
     recs = _map(db, image_dir, p, log_path, keyframes)
     left = None
     if recs:
@@ -108,12 +118,12 @@ def run_mapper(
             except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
                 raise MapperError(f"registering the frames between keyframes failed: {exc}") from exc
         if left == 0:
-            return recs
+            return MapperRun(recs, len(keyframes))
     log.info("keyframe model left %s frames unregistered; mapping every frame", "all" if left is None else left)
     full = _map(db, image_dir, p, log_path, None)
     if recs and (not full or recs[0].num_reg_images() >= full[0].num_reg_images()):
-        return recs
-    return full
+        return MapperRun(recs, len(keyframes))
+    return MapperRun(full)
 
 
 def _map(

@@ -35,7 +35,7 @@ from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
 from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
 from stages.sfm.keyframes import KeyframeParams, select_keyframes
-from stages.sfm.mapper import MapperParams, check_calibration_kept, run_mapper
+from stages.sfm.mapper import MapperParams, MapperRun, check_calibration_kept, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
 from stages.sfm.two_view import two_view_initialisation
@@ -207,6 +207,7 @@ class _Attempt:
     n_models: int
     values: dict[str, float]
     failure: tuple[str, float] | None
+    n_keyframes: int | None = None  #: keyframes the model was first mapped on (None: every frame)
 
     def is_witness(self, th: chk.Thresholds, n_frames: int) -> bool:
         """A model that can cross-check another: it exists, fails no check that describes a wrong model
@@ -228,7 +229,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 15
+    version = 16
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -329,10 +330,10 @@ class SfmStage(Stage):
         # movers about, the other mapper always cross-checks.
         movers = has_movers(upstream, cfg.movers_min_masked)
 
-        def attempt(mapper: str, models: list[pycolmap.Reconstruction], init: str = "essential") -> _Attempt:
-            return self._attempt(
+        def attempt(mapper: str, run: MapperRun, init: str = "essential") -> _Attempt:
+            out = self._attempt(
                 mapper,
-                models,
+                run.models,
                 n,
                 image_ids,
                 data,
@@ -341,6 +342,8 @@ class SfmStage(Stage):
                 init,
                 None if focal_estimated else cameras,
             )
+            out.n_keyframes = run.n_keyframes
+            return out
 
         best: _Attempt | None = None
         if not use_ff and n == 2:
@@ -357,7 +360,7 @@ class SfmStage(Stage):
                         pair, cameras, data.frames, image_ids, db, frames_dir, params, True, log_path
                     )
                 ]
-                best = attempt("two-view", recs)
+                best = attempt("two-view", MapperRun(recs))
         elif not use_ff:
             best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path, keyframes))
             other: _Attempt | None = None
@@ -414,7 +417,7 @@ class SfmStage(Stage):
             rec = reconstruct_from_poses(
                 init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
             )
-            best = attempt("reference-poses", [rec], f"feed-forward:{init.backend}")
+            best = attempt("reference-poses", MapperRun([rec]), f"feed-forward:{init.backend}")
         assert best is not None
         rec = best.rec
         columns: dict[str, Any] = {
@@ -422,7 +425,7 @@ class SfmStage(Stage):
             "init": best.init,
             "n_frames": n,
             "n_models": best.n_models,
-            "n_keyframes": len(keyframes) if keyframes and best.mapper == "incremental" else None,
+            "n_keyframes": best.n_keyframes,
             "intrinsics_source": source,
             "n_cameras": len(cameras),
             "movers": movers,
