@@ -59,6 +59,13 @@ def configured_pipeline(config: RunConfig) -> dict[str, Stage]:
     return build_pipeline(stages, config.stages, stages)
 
 
+def single_threaded(pipeline: Mapping[str, Stage]) -> dict[str, Stage]:
+    """Every stage set to one thread (:meth:`~stages.base.Stage.with_threads`; the config, and so the config
+    hash, records it). On one thread each stage's output is a function of its input: two runs write
+    byte-identical artifacts, and the local pool packs one task per CPU."""
+    return {name: stage.with_threads(1) for name, stage in pipeline.items()}
+
+
 def select(spec: str, pipeline: Mapping[str, Stage]) -> list[str]:
     return resolve_selection(spec, {n: type(s) for n, s in pipeline.items()})
 

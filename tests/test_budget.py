@@ -13,9 +13,10 @@ from runner_helpers import make_image_folder, write_list
 
 from annotate.cli import main
 from annotate.inputs import parse_list
-from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select, single_threaded
 from annotate.runner.budget import Budget, available_cpus, available_memory_mb
 from annotate.runner.driver import Driver
+from annotate.runner.executors import InlineExecutor
 from manifests.parquet_io import read_latest
 from stages.base import Resources
 from stages.registry import load_builtin_stages, registered
@@ -141,3 +142,39 @@ def test_cli_budget_flags(tmp_path):
     assert main([*base, "--memory-gb", "-1"]) == 2
     assert main([*base, "-j", "2", "--cpus", "1", "--memory-gb", "4", "--set", "ingest.max_side=32"]) == 0
     assert read_latest(tmp_path / "w", "ingest").num_rows == 1
+
+
+def test_single_threaded_sets_every_thread_setting_to_one():
+    pipeline = single_threaded(configured_pipeline(RunConfig()))
+    assert pipeline["sfm"].config.num_threads == 1 and pipeline["matches"].config.threads == 1
+    assert pipeline["mvs"].config.threads == 1
+    assert all(stage.task_resources().cpus <= 1 for stage in pipeline.values())
+
+
+def test_reproducible_runs_on_the_pool_write_identical_outputs(tmp_path):
+    """``--reproducible`` on 2 workers: the stages run on their one-thread configs (their config hashes
+    say so) and ingest, matches and sfm write the same bytes twice. (This small clip's models happen to be
+    identical on 2 threads too; fox's, whose adjustments run multi-threaded, are not: README
+    "Reproducibility".)"""
+    from annotate.synth.writer import synth_clip
+
+    video = synth_clip(tmp_path / "synth", "static-orbit", seed=0, n_frames=16).video
+    snapshots = []
+    for name in ("a", "b"):
+        wd = tmp_path / name
+        argv = ["-q", "run", str(video), "-w", str(wd), "-j", "2", "--no-progress", "--reproducible"]
+        assert main([*argv, "--stage", "ingest,matches,sfm"]) == 0
+        (row,) = read_latest(wd, "sfm").to_pylist()
+        assert row["status"] == "ok", row["reason"]
+        files = sorted(f for f in (wd / "clips").rglob("*") if f.is_file() and f.suffix != ".log")
+        files = [f for f in files if "logs" not in f.relative_to(wd).parts]
+        snapshots.append({str(f.relative_to(wd)): f.read_bytes() for f in files})
+    assert len(snapshots[0]) > 20 and any(k.endswith("images.bin") for k in snapshots[0])
+    assert snapshots[0] == snapshots[1]
+    stages = "ingest,matches,sfm"
+    default = configured_pipeline(RunConfig())
+    hashes = [
+        Driver(p, select(stages, p), tmp_path / "a", InlineExecutor()).hashes["sfm"]
+        for p in (single_threaded(default), default)
+    ]
+    assert row["config_hash"] == hashes[0] != hashes[1]

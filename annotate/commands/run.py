@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from annotate.inputs import InputListError, parse_list
-from annotate.pipeline import configured_pipeline, load_run_config, make_executor, select
+from annotate.pipeline import configured_pipeline, load_run_config, make_executor, select, single_threaded
 from annotate.runner.driver import Driver, WorkdirLocked, workdir_lock
 from stages.base import ConfigError
 from stages.registry import DAGError
@@ -72,6 +72,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="GB",
         help="local: memory the tasks in flight may ask for together (default: this machine's)",
     )
+    p.add_argument(
+        "--reproducible",
+        action="store_true",
+        help="run every stage on one thread: two runs write byte-identical outputs (a batch loses little: "
+        "the local pool runs one such task per CPU)",
+    )
     p.add_argument("--ray-address", help="address of a running Ray cluster (e.g. auto); default: start a local one")
     p.add_argument(
         "--flush-seconds",
@@ -97,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
             overrides.append(f"export.export_dir={json.dumps(str(Path(args.export_dir).resolve()))}")
         config = load_run_config(args.config, overrides, args.plugins)
         pipeline = configured_pipeline(config)
+        if args.reproducible:
+            pipeline = single_threaded(pipeline)
         selected = select(args.stage, pipeline)
         clips = parse_list(args.input)
     except (ConfigError, DAGError, InputListError, ValueError) as exc:
