@@ -5,6 +5,7 @@ CPUs that are free when fewer than it asks for are, one asking for more memory t
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 import plugin_stages  # noqa: F401  (registers colorstats and summary)
@@ -142,6 +143,18 @@ def test_cli_budget_flags(tmp_path):
     assert main([*base, "--memory-gb", "-1"]) == 2
     assert main([*base, "-j", "2", "--cpus", "1", "--memory-gb", "4", "--set", "ingest.max_side=32"]) == 0
     assert read_latest(tmp_path / "w", "ingest").num_rows == 1
+
+
+def test_container_limits_narrow_the_machine_budget(tmp_path):
+    (tmp_path / "cpu.max").write_text("150000 100000\n")  # docker --cpus 1.5
+    (tmp_path / "memory.max").write_text(f"{512 * 2**20}\n")
+    affinity = len(os.sched_getaffinity(0))
+    assert available_cpus(tmp_path) == min(2, affinity)  # the quota, rounded up
+    assert available_memory_mb(tmp_path) == 512
+    (tmp_path / "cpu.max").write_text("max 100000\n")
+    (tmp_path / "memory.max").write_text("max\n")
+    physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
+    assert available_cpus(tmp_path) == affinity and available_memory_mb(tmp_path) == physical
 
 
 def test_single_threaded_sets_every_thread_setting_to_one():

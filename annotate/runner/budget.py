@@ -23,18 +23,26 @@ from pathlib import Path
 from stages.base import Resources
 
 
-def available_cpus() -> int:
-    """CPUs this process may run on (its affinity mask, which container CPU sets narrow), at least 1."""
+def available_cpus(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
+    """CPUs this process may run on: its affinity mask (which container CPU sets narrow), or the cgroup (v2)
+    CPU quota when that is lower (``docker --cpus 2``: ``cpu.max`` reads "200000 100000"); at least 1."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover  (not Linux)
-        return max(1, os.cpu_count() or 1)
+        n = os.cpu_count() or 1
+    try:
+        quota, period = (cgroup / "cpu.max").read_text().split()[:2]
+    except (OSError, ValueError):
+        return max(1, n)
+    if quota.isdigit() and period.isdigit() and int(period) > 0:
+        n = min(n, math.ceil(int(quota) / int(period)))
+    return max(1, n)
 
 
-def available_memory_mb() -> int:
+def available_memory_mb(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
     """Physical memory in MiB, or the cgroup (v2) limit of this process's container when that is lower."""
     total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
-    limit = Path("/sys/fs/cgroup/memory.max")
+    limit = cgroup / "memory.max"
     try:
         text = limit.read_text().strip()
     except OSError:
