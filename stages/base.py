@@ -234,9 +234,11 @@ class Stage(abc.ABC):
         return self.resources
 
     def with_threads(self, threads: int) -> Stage:
-        """This stage on at most ``threads`` CPU threads, for a task granted fewer CPUs than
-        :meth:`task_resources` asks (the local executor's budget). Threads must change only speed; stages
-        with a thread setting return a copy with it lowered. Default: the stage itself."""
+        """This stage on at most ``threads`` CPU threads: for a task granted fewer CPUs than
+        :meth:`task_resources` asks (the local executor's budget), and for ``annotate run --reproducible``
+        (one thread; there the config hash records it). Threads should change only speed (beyond the
+        run-to-run variation of multi-threaded libraries); stages with a thread setting return a copy with
+        it lowered. Default: the stage itself."""
         return self
 
     def _with_config(self, **changes: Any) -> Self:

@@ -6,7 +6,8 @@ cannot tell them apart and both produce the same manifests.
   state of torch/OpenMP is inherited across fork). A worker that dies (segfault, OOM kill) breaks the
   pool; the pool is rebuilt and the task is reported as lost so the driver can retry it. Its
   :class:`~annotate.runner.budget.Budget` (the machine's CPUs and memory unless given) caps what the tasks
-  in flight ask for together; the driver starts a task only when it fits.
+  in flight hold together; the driver starts a task when its memory and a CPU are free, on the CPUs that
+  are (at most what it asks for).
 - :class:`RayExecutor`: Ray tasks with per-stage resource requests (cpus, gpus, memory).
 """
 
