@@ -262,7 +262,7 @@ class Driver:
         try:
             while ready or in_flight or suspects:
                 if suspects and not in_flight:
-                    solo = suspects.popleft()
+                    solo = replace(suspects.popleft(), threads=None)  # alone, it gets what it asks for
                     start(solo)
                 while solo is None and not suspects and ready and len(in_flight) < self.executor.slots:
                     _, _, clip_id, name = ready[0]
