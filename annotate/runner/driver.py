@@ -241,15 +241,16 @@ class Driver:
                         budget.memory_mb,
                     )
 
-        def start(task: Task, grant: Resources | None = None) -> None:
+        def start(task: Task, grant: Resources | None = None) -> Task:
+            """Submit ``task`` on ``grant`` (None: its whole request); returns the task as submitted."""
             nonlocal in_use
             grant = grant or needs[task.stage.name]
-            if grant.cpus < needs[task.stage.name].cpus:
-                task = replace(task, threads=max(1, int(grant.cpus)))
+            task = replace(task, threads=max(1, int(grant.cpus)) if grant.cpus < needs[task.stage.name].cpus else None)
             handle = self.executor.submit(task)
             in_flight[handle] = task
             granted[handle] = grant
             in_use = add_resources(in_use, grant)
+            return task
 
         # Tasks whose worker died. When a pool worker dies every task in flight is lost with it, so the
         # culprit is unknown: suspects are rerun one at a time, alone; a task lost while alone failed.
@@ -262,8 +263,9 @@ class Driver:
         try:
             while ready or in_flight or suspects:
                 if suspects and not in_flight:
-                    solo = replace(suspects.popleft(), threads=None)  # alone, it gets what it asks for
-                    start(solo)
+                    suspect = suspects.popleft()
+                    alone = None if budget is None else budget.grant(in_use, needs[suspect.stage.name], alone=True)
+                    solo = start(suspect, alone)
                 while solo is None and not suspects and ready and len(in_flight) < self.executor.slots:
                     _, _, clip_id, name = ready[0]
                     grant = None if budget is None else budget.grant(in_use, needs[name], alone=not in_flight)
