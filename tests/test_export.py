@@ -219,8 +219,8 @@ def test_ranking_by_hand() -> None:
 
 
 def test_scene_names() -> None:
-    assert base_scene_name("/d/strecha_fountain_p11/images") == "strecha_fountain_p11"
-    assert base_scene_name("/d/kitti/seq_a/image_l") == "seq_a"
+    assert base_scene_name("data/strecha_fountain_p11/images") == "strecha_fountain_p11"
+    assert base_scene_name("data/kitti/seq_a/image_l") == "seq_a"
     assert base_scene_name("videos/My Clip (2).mp4") == "My_Clip_2"
     assert base_scene_name("videos/shards.mp4") == "shards_scene"
 
