@@ -228,12 +228,12 @@ def test_scene_names() -> None:
 def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
     up_full, up_sfm = build_upstream(tmp_path / "a"), build_upstream(tmp_path / "b", "static-forward", depth=False)
     out = tmp_path / "out"
-    a = export_clip(tmp_path, up_full, "/x/walk.mp4", out).columns
-    b = export_clip(tmp_path, up_sfm, "/y/walk.mp4", out, write_shards=False).columns
+    a = export_clip(tmp_path, up_full, "x/walk.mp4", out).columns
+    b = export_clip(tmp_path, up_sfm, "y/walk.mp4", out, write_shards=False).columns
     assert a["scene_name"] == "walk" and b["scene_name"].startswith("walk-") and len(b["scene_name"]) == 13
     assert not b["has_depth"] and not b["has_masks"] and b["shard_paths"] == []
     assert not (out / b["scene_name"] / "depths").exists() and (out / b["scene_name"] / "sparse").is_dir()
-    again = export_clip(tmp_path, up_full, "/x/walk.mp4", out).columns  # a rerun keeps its name, replaces files
+    again = export_clip(tmp_path, up_full, "x/walk.mp4", out).columns  # a rerun keeps its name, replaces files
     assert again["scene_name"] == "walk"
     assert (out / "sequence_list.txt").read_text().split() == sorted(["walk", b["scene_name"]])
     assert not [p for p in out.iterdir() if p.name.startswith(".staging")]

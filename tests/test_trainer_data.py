@@ -26,9 +26,9 @@ ARRAY_KEYS = ("images", "depths", "masks", "cam_from_worlds", "intrinsics", "ran
 def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("trainer")
     out = tmp / "export"
-    export_clip(tmp, build_upstream(tmp / "a"), "/d/orbit.mp4", out)
-    export_clip(tmp, build_upstream(tmp / "b", "static-forward", depth=False), "/d/forward/frames", out)
-    export_clip(tmp, build_upstream(tmp / "c"), "/d/npy.mp4", out, shard_depth_format="npy", shard_max_mb=0.03)
+    export_clip(tmp, build_upstream(tmp / "a"), "d/orbit.mp4", out)
+    export_clip(tmp, build_upstream(tmp / "b", "static-forward", depth=False), "d/forward/frames", out)
+    export_clip(tmp, build_upstream(tmp / "c"), "d/npy.mp4", out, shard_depth_format="npy", shard_max_mb=0.03)
     return out
 
 
