@@ -9,6 +9,10 @@ from typing import Any
 import cv2
 import numpy as np
 
+from annotate.inputs import parse_list
+from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+from annotate.runner.driver import Driver, RunSummary
+from annotate.runner.executors import Executor
 from manifests.inspect import comparable, stages_in
 from manifests.parquet_io import read_latest
 
@@ -57,3 +61,24 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 10, codec: str 
         for packet in stream.encode():
             out.mux(packet)
     return path
+
+
+def run_pipeline(
+    workdir: Path,
+    list_file: Path,
+    stages: str = "ingest,colorstats,summary",
+    config: dict | None = None,
+    workers: int = 0,
+    executor: Executor | None = None,
+    **driver_kw: Any,
+) -> RunSummary:
+    """The driver over ``list_file`` with the test plugin stages (``config``: per-stage settings, default
+    small ingest frames); on ``executor`` (closed afterwards) or a local one of ``workers`` processes."""
+    config = {"ingest": {"max_side": 64}} if config is None else config
+    pipeline = configured_pipeline(RunConfig(stages=config, plugins=("plugin_stages",)))
+    executor = executor or make_executor("local", workers)
+    try:
+        driver = Driver(pipeline, select(stages, pipeline), workdir, executor, **driver_kw)
+        return driver.run(parse_list(list_file))
+    finally:
+        executor.close()

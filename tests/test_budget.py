@@ -10,10 +10,9 @@ from pathlib import Path
 
 import plugin_stages  # noqa: F401  (registers colorstats and summary)
 import pytest
-from runner_helpers import make_image_folder, write_list
+from runner_helpers import make_image_folder, run_pipeline, write_list
 
 from annotate.cli import main
-from annotate.inputs import parse_list
 from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select, single_threaded
 from annotate.runner.budget import Budget, available_cpus, available_memory_mb
 from annotate.runner.driver import Driver
@@ -53,14 +52,9 @@ def _run(tmp_path: Path, name: str, colorstats: dict, workers: int = 3, cpus: fl
         "colorstats": {**colorstats, "sleep": 0.4, "times_log": str(log_file)},
         "summary": {"sleep": 0.4, "times_log": str(log_file)},
     }
-    pipeline = configured_pipeline(RunConfig(stages=config, plugins=("plugin_stages",)))
     executor = make_executor("local", workers, cpus=cpus, memory_gb=memory_gb)
     assert executor.budget.cpus == cpus
-    try:
-        driver = Driver(pipeline, select("ingest,colorstats,summary", pipeline), tmp_path / name, executor)
-        summary = driver.run(parse_list(lst))
-    finally:
-        executor.close()
+    summary = run_pipeline(tmp_path / name, lst, config=config, executor=executor)
     assert {st: dict(c) for st, c in summary.counts.items()} == {
         s: {"ok": 4} for s in ("ingest", "colorstats", "summary")
     }

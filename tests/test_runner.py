@@ -12,25 +12,13 @@ from pathlib import Path
 
 import plugin_stages  # noqa: F401  (registers colorstats and summary)
 import pytest
-from runner_helpers import make_image_folder, workdir_snapshot, write_list
+from runner_helpers import make_image_folder, run_pipeline, workdir_snapshot, write_list
 
-from annotate.inputs import parse_list
-from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
-from annotate.runner.driver import Driver, WorkdirLocked, workdir_lock
+from annotate.runner.driver import WorkdirLocked, workdir_lock
 from manifests.parquet_io import read_latest, read_parts
 
 TESTS = Path(__file__).parent
-SMALL = {"ingest": {"max_side": 64}}
-
-
-def run_pipeline(workdir, list_file, stages="ingest,colorstats,summary", config=SMALL, workers=0, **driver_kw):
-    pipeline = configured_pipeline(RunConfig(stages=config, plugins=("plugin_stages",)))
-    executor = make_executor("local", workers)
-    try:
-        driver = Driver(pipeline, select(stages, pipeline), workdir, executor, **driver_kw)
-        return driver.run(parse_list(list_file))
-    finally:
-        executor.close()
+SMALL = {"ingest": {"max_side": 64}}  # also run_pipeline's default
 
 
 @pytest.fixture()
