@@ -1,0 +1,104 @@
+"""The original VGGT in our own code: parity with the upstream fixture and VGGT-1B's checkpoint keys."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from annotate.trainer.model import pose_encoding
+from annotate.trainer.model.checkpoint import CheckpointMismatch
+from annotate.trainer.model.vggt import VGGT, VGGTConfig
+
+REFERENCE = Path("../shared/reference")
+PARITY = REFERENCE / "parity" / "vggt"
+
+# Tolerances of the fixture's README: 10x the float32-vs-float64 error of the upstream model, rounded up.
+PARITY_ATOL = {
+    "pose_enc": 1e-5,
+    "depth": 1e-6,
+    "depth_conf": 1e-5,
+    "world_points": 1e-6,
+    "world_points_conf": 1e-5,
+    **{f"pose_enc_iter_{i}": 1e-5 for i in range(4)},
+    **{f"aggregator.layer_{i:02d}": 1e-4 for i in range(5)},
+    "patch_embed.x_norm_patchtokens": 1e-4,
+    "decoded.extrinsics": 1e-5,
+    "decoded.intrinsics": 1e-3,
+}
+VGGT_1B_PARAMETERS_WITHOUT_TRACK_HEAD = 1_256_537_516 - 65_941_396
+
+
+def parity_config() -> VGGTConfig:
+    cfg = json.loads((PARITY / "config.json").read_text())["constructor"]
+    pe, dpt = cfg["patch_embed_vit_large_overrides"], cfg["DPTHead_kwargs_both_heads"]
+    return VGGTConfig(
+        embed_dim=cfg["VGGT_kwargs"]["embed_dim"],
+        depth=cfg["Aggregator_kwargs"]["depth"],
+        num_heads=cfg["Aggregator_kwargs"]["num_heads"],
+        encoder_depth=pe["depth"],
+        encoder_heads=pe["num_heads"],
+        dpt_features=dpt["features"],
+        dpt_out_channels=tuple(dpt["out_channels"]),
+        dpt_layers=tuple(dpt["intermediate_layer_idx"]),
+    )
+
+
+def test_parity_vggt_reproduces_upstream_outputs():
+    model = VGGT(parity_config()).eval()
+    model.load_state_dict(load_file(str(PARITY / "state_dict.safetensors")), strict=True)
+    images = load_file(str(PARITY / "input.safetensors"))["images"]
+    reference = load_file(str(PARITY / "outputs.safetensors"))
+    seen = {}
+    model.aggregator.patch_embed.register_forward_hook(lambda m, i, o: seen.setdefault("patches", o))
+    model.aggregator.register_forward_hook(lambda m, i, o: seen.setdefault("layers", o))
+    with torch.no_grad():
+        out = model(images)
+    extrinsics, intrinsics = pose_encoding.decode(out["pose_enc"], tuple(images.shape[-2:]))
+    ours = {k: out[k] for k in ("pose_enc", "depth", "depth_conf", "world_points", "world_points_conf")}
+    ours |= {f"pose_enc_iter_{i}": p for i, p in enumerate(out["pose_enc_list"])}
+    ours |= {f"aggregator.layer_{i:02d}": t for i, t in enumerate(seen["layers"])}
+    ours |= {
+        "patch_embed.x_norm_patchtokens": seen["patches"],
+        "decoded.extrinsics": extrinsics,
+        "decoded.intrinsics": intrinsics,
+    }
+    assert set(ours) == set(reference) == set(PARITY_ATOL)
+    for name, atol in PARITY_ATOL.items():
+        assert ours[name].shape == reference[name].shape, name
+        err = (ours[name] - reference[name]).abs().max().item()
+        assert err <= atol, f"{name}: max abs error {err:.2e} > {atol:.0e}"
+
+
+def test_checkpoint_keys_match_the_vggt_1b_listing():
+    listing = json.loads((REFERENCE / "checkpoints" / "vggt_1b_state_dict.json").read_text())
+    without_track = {k: v for k, v in listing.items() if not k.startswith("track_head.")}
+    with torch.device("meta"):
+        model = VGGT()
+    ours = {k: [list(v.shape), str(v.dtype).removeprefix("torch.")] for k, v in model.state_dict().items()}
+    assert ours == without_track
+    assert len(listing) - len(without_track) > 0
+    assert sum(p.numel() for p in model.parameters()) == VGGT_1B_PARAMETERS_WITHOUT_TRACK_HEAD
+
+
+def test_vggt_loads_a_file_with_track_head_keys_and_rejects_a_foreign_one(tmp_path):
+    torch.manual_seed(0)
+    cfg = parity_config()
+    model = VGGT(cfg).eval()
+    state = dict(model.state_dict())
+    state["track_head.tracker.flow_head.weight"] = torch.zeros(130, 384)
+    torch.save(state, tmp_path / "model.pt")
+    loaded = VGGT(cfg).eval()
+    loaded.load_weights(tmp_path / "model.pt")
+    images = torch.rand(2, 3, 28, 42)
+    with torch.no_grad():
+        assert torch.equal(loaded(images)["depth"], model(images)["depth"])
+    state.pop("aggregator.patch_embed.pos_embed")
+    torch.save(state, tmp_path / "cut.pt")
+    with pytest.raises(CheckpointMismatch, match="aggregator.patch_embed.pos_embed"):
+        VGGT(cfg).load_weights(tmp_path / "cut.pt")
+    with pytest.raises(ValueError, match="multiple of the patch size"):
+        model(torch.rand(2, 3, 30, 42))
