@@ -98,7 +98,7 @@ def test_vggt_loads_a_file_with_track_head_keys_and_rejects_a_foreign_one(tmp_pa
         assert torch.equal(loaded(images)["depth"], model(images)["depth"])
     state.pop("aggregator.patch_embed.pos_embed")
     torch.save(state, tmp_path / "cut.pt")
-    with pytest.raises(CheckpointMismatch, match="aggregator.patch_embed.pos_embed"):
+    with pytest.raises(CheckpointMismatch, match=r"aggregator\.patch_embed\.pos_embed"):
         VGGT(cfg).load_weights(tmp_path / "cut.pt")
     with pytest.raises(ValueError, match="multiple of the patch size"):
         model(torch.rand(2, 3, 30, 42))

@@ -93,7 +93,7 @@ class Dinov2Encoder(nn.Module):
 
     def forward(self, images: Tensor) -> Tensor:
         x = self.patch_embed.proj(images)
-        b, c, h, w = x.shape
+        b, _, h, w = x.shape
         x = torch.cat([self.cls_token.expand(b, -1, -1), x.flatten(2).transpose(1, 2)], dim=1)
         x = x + self.position_embedding(h, w).to(x.dtype)
         x = torch.cat([x[:, :1], self.register_tokens.expand(b, -1, -1), x[:, 1:]], dim=1)
