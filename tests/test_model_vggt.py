@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from parity import assert_matches_fixture
 from safetensors.torch import load_file
 
 from annotate.trainer.model import pose_encoding
@@ -66,11 +67,7 @@ def test_parity_vggt_reproduces_upstream_outputs():
         "decoded.extrinsics": extrinsics,
         "decoded.intrinsics": intrinsics,
     }
-    assert set(ours) == set(reference) == set(PARITY_ATOL)
-    for name, atol in PARITY_ATOL.items():
-        assert ours[name].shape == reference[name].shape, name
-        err = (ours[name] - reference[name]).abs().max().item()
-        assert err <= atol, f"{name}: max abs error {err:.2e} > {atol:.0e}"
+    assert_matches_fixture(ours, reference, PARITY_ATOL)
 
 
 def test_checkpoint_keys_match_the_vggt_1b_listing():

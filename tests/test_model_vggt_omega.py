@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from parity import assert_matches_fixture
 from safetensors.torch import load_file, save_file
 
 from annotate.trainer.model import pose_encoding
@@ -75,11 +76,7 @@ def test_parity_vggt_omega_reproduces_upstream_outputs():
         "decoded.intrinsics": intrinsics,
     }
     ours |= {f"aggregator.layer_{i:02d}": out["tokens"][i] for i in parity_config().cached_layers}
-    assert set(ours) == set(reference) == set(PARITY_ATOL)
-    for name, atol in PARITY_ATOL.items():
-        assert ours[name].shape == reference[name].shape, name
-        err = (ours[name] - reference[name]).abs().max().item()
-        assert err <= atol, f"{name}: max abs error {err:.2e} > {atol:.0e}"
+    assert_matches_fixture(ours, reference, PARITY_ATOL)
 
 
 def test_checkpoint_keys_match_the_released_vggt_omega_listing():

@@ -9,10 +9,9 @@ from typing import Any
 
 from torch import Tensor, nn
 
-from annotate.trainer.model.aggregator import Aggregator
 from annotate.trainer.model.camera_head import CameraHead
 from annotate.trainer.model.dpt_head import DPTHead
-from annotate.trainer.model.vggt_omega import OmegaConfig
+from annotate.trainer.model.vggt_omega import OmegaConfig, build_aggregator
 
 
 class VGGTStyle(nn.Module):
@@ -21,17 +20,7 @@ class VGGTStyle(nn.Module):
     def __init__(self, cfg: OmegaConfig) -> None:
         super().__init__()
         cfg = cfg.with_register_layers("none")
-        self.aggregator = Aggregator(
-            embed_dim=cfg.embed_dim,
-            depth=cfg.depth,
-            num_heads=cfg.num_heads,
-            mlp_ratio=cfg.mlp_ratio,
-            num_register_tokens=cfg.num_register_tokens,
-            register_layers=(),
-            cached_layers=cfg.cached_layers,
-            encoder=cfg.encoder,
-            checkpointing=cfg.checkpointing,
-        )
+        self.aggregator = build_aggregator(cfg)
         dim, patch = 2 * cfg.embed_dim, cfg.patch_size
         heads: dict[str, Any] = {"features": cfg.dense_features, "out_channels": cfg.dense_out_channels}
         self.camera_head = CameraHead(dim, cfg.camera_head_depth, cfg.camera_head_heads, cfg.fov_offset)

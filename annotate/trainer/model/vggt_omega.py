@@ -131,23 +131,28 @@ def preset(name: str, **overrides: Any) -> OmegaConfig:
     return dataclasses.replace(PRESETS[name], **overrides)
 
 
+def build_aggregator(cfg: OmegaConfig) -> Aggregator:
+    """The aggregator of ``cfg`` (encoder included)."""
+    return Aggregator(
+        embed_dim=cfg.embed_dim,
+        depth=cfg.depth,
+        num_heads=cfg.num_heads,
+        mlp_ratio=cfg.mlp_ratio,
+        num_register_tokens=cfg.num_register_tokens,
+        register_layers=cfg.register_layers,
+        cached_layers=cfg.cached_layers,
+        encoder=cfg.encoder,
+        checkpointing=cfg.checkpointing,
+    )
+
+
 class VGGTOmega(nn.Module):
     """The VGGT-Ω model; ``state_dict()`` keys follow the released checkpoint."""
 
     def __init__(self, cfg: OmegaConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or OmegaConfig()
-        self.aggregator = Aggregator(
-            embed_dim=cfg.embed_dim,
-            depth=cfg.depth,
-            num_heads=cfg.num_heads,
-            mlp_ratio=cfg.mlp_ratio,
-            num_register_tokens=cfg.num_register_tokens,
-            register_layers=cfg.register_layers,
-            cached_layers=cfg.cached_layers,
-            encoder=cfg.encoder,
-            checkpointing=cfg.checkpointing,
-        )
+        self.aggregator = build_aggregator(cfg)
         dim = 2 * cfg.embed_dim
         self.camera_head = CameraHead(dim, cfg.camera_head_depth, cfg.camera_head_heads, cfg.fov_offset)
         self.dense_head = DenseHead(
