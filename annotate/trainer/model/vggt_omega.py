@@ -181,6 +181,7 @@ class VGGTOmega(nn.Module):
         }
         if return_tokens:
             out["tokens"] = tokens
+            out["patch_start"] = self.aggregator.patch_start
         return out
 
     def load_weights(self, path: str | Path) -> None:
