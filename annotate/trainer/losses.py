@@ -102,6 +102,10 @@ def training_loss(
         parts["match"] = depth.sum() * 0.0
     weights = {"camera": cfg.camera, "depth": cfg.depth, "point": cfg.point, "match": cfg.match}
     parts["loss"] = sum(weights[k] * parts[k] for k in weights)
+    with torch.no_grad():  # confidence-free errors, for monitoring: the objective itself can go below zero
+        if bool(valid.any()):
+            parts["depth_abs_rel"] = ((depth - targets.depth).abs()[valid] / targets.depth[valid]).mean()
+            parts["point_l1"] = (points - targets.points).abs().sum(-1)[valid].mean()
     return parts
 
 

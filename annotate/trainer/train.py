@@ -1,0 +1,199 @@
+"""The supervised training loop: one process on a CPU, or ``torchrun`` with DDP on many.
+
+A run folder holds ``config.json``, ``metrics.jsonl`` (one JSON object per logged step) and
+``checkpoints/step-NNNNNNN/`` with ``model.safetensors`` and ``state.pt`` (optimizer, scheduler, step).
+Batches and every random draw are functions of ``(seed, step)``, so a run killed at any point and resumed
+from its last checkpoint ends with the same parameters as an uninterrupted one (bit for bit on a CPU).
+The loss of a step is the mean of per-sample losses, so N processes with B samples each compute the same
+gradient as one process with N·B samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from annotate.trainer.batches import BatchMaker, SampleConfig
+from annotate.trainer.geometry import normalise_targets
+from annotate.trainer.losses import LossConfig, training_loss
+from annotate.trainer.model.vggt_omega import VGGTOmega, preset
+from annotate.trainer.optim import OptimConfig, make_optimizer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on besides its data roots."""
+
+    preset: str = "tiny"
+    """VGGT-Ω size (``tiny``, ``200m``, ``500m``, ``1b``, ``10b``)."""
+    steps: int = 1000
+    """Optimizer steps of the run."""
+    batch_size: int = 1
+    """Samples per step per process."""
+    seed: int = 0
+    """Seed of the model initialisation and of every batch."""
+    checkpointing: bool = False
+    """Activation checkpointing of the encoder and aggregator."""
+    init_from: str | None = None
+    """A checkpoint (ours or a released VGGT-Ω file) to start from instead of a random model."""
+    checkpoint_every: int = 100
+    """Steps between checkpoints (the last step always writes one)."""
+    keep_checkpoints: int = 2
+    """Newest checkpoints kept on disk."""
+    log_every: int = 10
+    """Steps between metric lines."""
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    """Frame choice and augmentation."""
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimizer and schedule."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """Loss weights."""
+
+
+def _world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _init_distributed() -> bool:
+    """Join the process group ``torchrun`` describes in the environment; False in a single process."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return False
+    dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return True
+
+
+def checkpoints(run: Path) -> list[Path]:
+    """Complete checkpoint folders of a run, oldest first."""
+    root = run / "checkpoints"
+    found = [p for p in root.glob("step-*") if (p / "state.pt").is_file() and (p / "model.safetensors").is_file()]
+    return sorted(found, key=lambda p: int(p.name.split("-")[1]))
+
+
+def save_checkpoint(run: Path, step: int, model: nn.Module, opt, sched, keep: int) -> Path:
+    """Write ``checkpoints/step-<step>`` atomically (temporary folder, then rename) and prune old ones."""
+    root = run / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step-{step:07d}"
+    tmp = root / f".tmp-{final.name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+    torch.save({"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict()}, tmp / "state.pt")
+    for f in tmp.iterdir():
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+    for old in checkpoints(run)[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _step_loss(
+    model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, step: int, indices: Sequence[int]
+) -> dict[str, torch.Tensor]:
+    """Mean over the batch's samples of each loss part; the pair sampling of sample ``indices[b]`` is seeded
+    by ``(seed, step, indices[b])``, whichever process computes it."""
+    images = batch["images"]
+    out = model(images, return_tokens=cfg.loss.match > 0)
+    totals: dict[str, torch.Tensor] = {}
+    for b in range(images.shape[0]):
+        sample_out = {k: v[b : b + 1] for k, v in out.items() if isinstance(v, torch.Tensor)}
+        if "tokens" in out:
+            sample_out["tokens"] = [None if t is None else t[b : b + 1] for t in out["tokens"]]
+            sample_out["patch_start"] = out["patch_start"]
+        targets = normalise_targets(
+            batch["depth"][b : b + 1], batch["valid"][b : b + 1], batch["extrinsics"][b : b + 1],
+            batch["intrinsics"][b : b + 1],
+        )  # fmt: skip
+        torch.manual_seed((cfg.seed * 1_000_003 + step) * 65_537 + indices[b])
+        parts = training_loss(sample_out, targets, batch["intrinsics"][b : b + 1], images[b : b + 1], cfg.loss)
+        for k, v in parts.items():
+            totals[k] = totals.get(k, 0.0) + v / images.shape[0]
+    return totals
+
+
+def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str | Path, resume: bool = False) -> Path:
+    """Train for ``cfg.steps`` steps; returns the last checkpoint folder."""
+    distributed = _init_distributed()
+    rank, world = _world()
+    run = Path(run)
+    if rank == 0:
+        run.mkdir(parents=True, exist_ok=True)
+        config = {"train": dataclasses.asdict(cfg), "roots": [[str(r), w] for r, w in roots], "world_size": world}
+        (run / "config.json").write_text(json.dumps(config, indent=2))
+    device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0))) if torch.cuda.is_available() else None
+    torch.manual_seed(cfg.seed)
+    model = VGGTOmega(preset(cfg.preset, checkpointing=cfg.checkpointing))
+    if cfg.init_from:
+        model.load_weights(cfg.init_from)
+    if device is not None:
+        model.to(device)
+    opt, sched = make_optimizer(model, cfg.optim, cfg.steps)
+    start = 0
+    found = checkpoints(run) if resume else []
+    if found:
+        last = found[-1]
+        model.load_state_dict(load_file(str(last / "model.safetensors"), device=str(device or "cpu")))
+        state = torch.load(last / "state.pt", map_location=device or "cpu", weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start = int(state["step"])
+        log.info("resuming %s from step %d", run, start)
+    elif resume:
+        log.info("no checkpoint in %s: starting from step 0", run)
+    ddp = nn.parallel.DistributedDataParallel(model) if distributed else model
+    maker = BatchMaker(roots, cfg.sample, seed=cfg.seed)
+    metrics = (run / "metrics.jsonl").open("a") if rank == 0 else None
+    last_ckpt = found[-1] if found else None
+    t0 = time.perf_counter()
+    for step in range(start, cfg.steps):
+        indices = range(rank * cfg.batch_size, (rank + 1) * cfg.batch_size)
+        batch = maker.batch(step, indices)
+        if device is not None:
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+        model.train()
+        parts = _step_loss(ddp, batch, cfg, step, indices)
+        opt.zero_grad(set_to_none=True)
+        parts["loss"].backward()
+        grad_norm = (
+            nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip) if cfg.optim.grad_clip > 0 else None
+        )
+        opt.step()
+        sched.step()
+        done = step + 1
+        if metrics is not None and (done % cfg.log_every == 0 or done == cfg.steps or step == start):
+            record: dict[str, Any] = {"step": done, "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - t0}
+            record |= {k: float(v.detach()) for k, v in parts.items()}
+            if grad_norm is not None:
+                record["grad_norm"] = float(grad_norm)
+            metrics.write(json.dumps(record) + "\n")
+            metrics.flush()
+            log.info("step %d/%d loss %.4f", done, cfg.steps, record["loss"])
+        if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+            if rank == 0:
+                last_ckpt = save_checkpoint(run, done, model, opt, sched, cfg.keep_checkpoints)
+            if distributed:
+                dist.barrier()
+    if metrics is not None:
+        metrics.close()
+    if distributed:
+        dist.destroy_process_group()
+    return last_ckpt if last_ckpt is not None else run / "checkpoints"
