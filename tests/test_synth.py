@@ -37,6 +37,9 @@ EXPECTED = {
     "dynamic-people": Verdict.ACCEPT,
     "static-camera-dynamic": Verdict.REJECT_SOFT,
     "shot-cut": Verdict.REJECT_HARD,
+    "dissolve": Verdict.REJECT_HARD,
+    "fast-pan": Verdict.REJECT_SOFT,
+    "occluder": Verdict.REJECT_HARD,
     "motion-blur": Verdict.REJECT_HARD,
     "overlay": Verdict.REJECT_HARD,
     "textureless": Verdict.REJECT_SOFT,
@@ -265,8 +268,34 @@ def test_shot_cut_is_where_frames_jump(clips):
     others = np.delete(diffs, cut - 1)
     assert diffs[cut - 1] > 2.0 * others.max(), diffs
     for name in PRESET_NAMES:
-        if name != "shot-cut":
+        if name not in ("shot-cut", "dissolve"):
             assert clips[name].shot_cuts == [], name
+
+
+def test_dissolve_frames_blend_both_shots():
+    """The 10-frame cross-fade: its frames have no valid pixel, and its middle frame sits between the
+    outgoing and incoming shot (the mean grey of a blend is the blend of the means)."""
+    c = render_preset("dissolve", size=(96, 72))
+    ((a, b),) = c.meta["dissolves"]
+    assert b - a == 10 and a < c.shot_cuts[0] < b
+    assert not c.valid_masks[a:b].any() and c.valid_masks[a - 1].any() and c.valid_masks[b].any()
+    hard = render_preset(replace(get_preset("dissolve"), dissolve=0), size=(96, 72))
+    assert np.array_equal(c.images[: a - 1], hard.images[: a - 1])  # the pure shots are the hard-cut clip's
+    diff = np.abs(c.images[a + 4 : a + 6].astype(np.float32) - hard.images[a + 4 : a + 6]).mean()
+    assert diff > 10.0  # grey levels: the middle of the fade is neither shot
+
+
+def test_occluder_covers_the_lens_for_a_few_frames_and_exposure_ramps():
+    occ = render_preset("occluder", size=(96, 72))
+    cover = np.asarray(occ.meta["occluder"]["coverage"])
+    assert cover.max() > 0.4 and (cover > 0.05).sum() <= 4 and cover[0] == cover[-1] == 0.0
+    assert occ.valid_masks[int(np.argmax(cover))].mean() <= 1.0 - cover.max() + 0.05  # no valid pixel under it
+    pan = render_preset("fast-pan", size=(96, 72))
+    yaw = [np.degrees(np.arctan2(c[2, 0], c[2, 1])) for c in pan.cam_from_worlds]
+    assert np.median(np.abs(np.diff(yaw))) == pytest.approx(10.0, abs=0.1)  # degrees per frame
+    centres = [-c[:, :3].T @ c[:, 3] for c in pan.cam_from_worlds]
+    assert np.ptp(np.stack(centres), axis=0).max() < 1e-9  # metres: rotation about one fixed centre
+    assert pan.meta["exposure"] == {"gain0": 0.7, "gain1": 1.3}
 
 
 def test_overlay_is_static_and_recorded(clips):

@@ -14,7 +14,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from annotate.synth.presets import Overlay, Preset, get_preset
+from annotate.synth.effects import (
+    apply_exposure,
+    apply_occluder,
+    crossfade_weight,
+    occluder_alpha,
+    occluder_texture,
+)
+from annotate.synth.presets import Overlay, Preset, Shot, get_preset
 from annotate.synth.render import SceneGeometry, render_view
 from annotate.synth.textures import default_bank
 from annotate.synth.worlds import WORLDS, distinct_surfaces
@@ -71,6 +78,25 @@ class SynthClip:
         )
 
 
+def _camera_effects(p: Preset, images: list[np.ndarray], seed: int) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The exposure ramp and the occluder applied to float RGB frames, then quantised to uint8 RGB.
+    Returns (frames, per-frame occluder coverage (N, H, W) float32 in [0, 1] or None)."""
+    n = len(images)
+    height, width = images[0].shape[:2]
+    coverage = None
+    if p.occluder is not None:
+        coverage = np.stack([occluder_alpha(p.occluder, i, width, height) for i in range(n)])
+        texture = occluder_texture(p.occluder, width, height, seed)
+    out = []
+    for i, image in enumerate(images):
+        if p.exposure is not None:
+            image = apply_exposure(image, p.exposure.gain(i, n))
+        if coverage is not None:
+            image = apply_occluder(image, coverage[i], texture)
+        out.append(np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8))
+    return out, coverage
+
+
 def overlay_box(overlay: Overlay, width: int, height: int) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1) pixel box of the overlay, x1/y1 exclusive."""
     x0 = round(overlay.margin_frac * width)
@@ -97,6 +123,41 @@ def _shot_rng(seed: int, preset: str, shot: int, stream: int = 0) -> np.random.G
     return np.random.default_rng(np.random.SeedSequence(key))
 
 
+@dataclass(frozen=True, eq=False)
+class _View:
+    """One rendered frame of a shot: float RGB (H, W, 3) in [0, 1] and its centre sub-frame's GT."""
+
+    image: np.ndarray
+    depth: np.ndarray
+    dynamic: np.ndarray
+    cam: np.ndarray
+    k: np.ndarray
+
+
+def _render_shot_frame(
+    geom: SceneGeometry, shot: Shot, p: Preset, k: int, n_s: int, size: tuple[int, int], supersample: int
+) -> _View:
+    """Frame ``k`` of a shot of ``n_s`` frames (``k`` outside [0, n_s) extends the camera path, for
+    cross-fades), averaged over the motion-blur sub-frames."""
+    width, height = size
+    offsets = [0.0]
+    if p.blur is not None:
+        j = np.arange(p.blur.subframes)
+        offsets = list(((j + 0.5) / p.blur.subframes - 0.5) * p.blur.shutter)
+    acc = np.zeros((height, width, 3), np.float64)
+    centre = None
+    for j_off, off in enumerate(offsets):
+        s = (k + off) / (n_s - 1)
+        kk = shot.lens.intrinsics(s, width, height)
+        cam = shot.camera.cam_from_world(s)
+        view = render_view(geom, (k + off) / p.fps, kk, cam, width, height, supersample if len(offsets) == 1 else 1)
+        acc += view.image
+        if j_off == len(offsets) // 2:  # the centre sub-frame (offset 0) carries the ground truth
+            centre = (view.depth, view.dynamic, cam, kk)
+    assert centre is not None
+    return _View(acc / len(offsets), *centre)
+
+
 def render_preset(
     preset: str | Preset,
     *,
@@ -107,13 +168,18 @@ def render_preset(
     name: str | None = None,
 ) -> SynthClip:
     """Render a preset (a name in ``PRESET_NAMES`` or a :class:`Preset`) at ``size`` = (width, height)
-    pixels. ``n_frames`` defaults to the preset's. Same arguments give byte-identical output."""
+    pixels. ``n_frames`` defaults to the preset's. Same arguments give byte-identical output.
+
+    A cross-fade of ``Preset.dissolve`` frames (at most the shorter shot's length) is centred on each
+    shot boundary: those frames blend the outgoing shot's path continued past its end with the incoming
+    shot's path continued before its start; their GT is the shot they belong to, with no valid pixel."""
     p = get_preset(preset) if isinstance(preset, str) else preset
     width, height = size
     n = p.n_frames if n_frames is None else n_frames
     lengths = p.shot_lengths(n)
+    fade = min([p.dissolve, *lengths]) if len(lengths) > 1 else 0
     bank = default_bank()
-    images, depths, dyn, cams, ks = [], [], [], [], []
+    views: list[dict[int, _View]] = []
     shots_meta, cuts = [], []
     start = 0
     for si, (shot, n_s) in enumerate(zip(p.shots, lengths, strict=True)):
@@ -123,30 +189,34 @@ def render_preset(
         if si > 0:
             cuts.append(start)
         shots_meta.append({"start": start, "stop": start + n_s, "world": shot.world, "movers": shot.movers})
-        for k in range(n_s):
-            offsets = [0.0]
-            if p.blur is not None:
-                j = np.arange(p.blur.subframes)
-                offsets = list(((j + 0.5) / p.blur.subframes - 0.5) * p.blur.shutter)
-            acc = np.zeros((height, width, 3), np.float64)
-            for j_off, off in enumerate(offsets):
-                s = (k + off) / (n_s - 1)
-                kk = shot.lens.intrinsics(s, width, height)
-                cam = shot.camera.cam_from_world(s)
-                view = render_view(
-                    geom, (k + off) / p.fps, kk, cam, width, height, supersample if len(offsets) == 1 else 1
-                )
-                acc += view.image
-                if j_off == len(offsets) // 2:  # the centre sub-frame (offset 0) carries the ground truth
-                    depths.append(view.depth)
-                    dyn.append(view.dynamic)
-                    cams.append(cam)
-                    ks.append(kk)
-            images.append(np.round(np.clip(acc / len(offsets), 0.0, 1.0) * 255.0).astype(np.uint8))
+        lo = -(fade // 2) if si > 0 else 0
+        hi = n_s + (fade - fade // 2) if si < len(lengths) - 1 else n_s
+        views.append({k: _render_shot_frame(geom, shot, p, k, n_s, size, supersample) for k in range(lo, hi)})
         start += n_s
         logger.debug("%s: shot %d (%s) rendered, %d frames", p.name, si, shot.world, n_s)
+    images, depths, dyn, cams, ks, faded = [], [], [], [], [], []
+    for si, n_s in enumerate(lengths):
+        for k in range(n_s):
+            v = views[si][k]
+            image = v.image
+            if si > 0 and k < fade - fade // 2:  # the second half of the fade into this shot
+                w = crossfade_weight(k + fade // 2, fade)
+                image = (1 - w) * views[si - 1][lengths[si - 1] + k].image + w * image
+            elif si < len(lengths) - 1 and k >= n_s - fade // 2:  # the first half of the fade out of it
+                w = crossfade_weight(k - (n_s - fade // 2), fade)
+                image = (1 - w) * image + w * views[si + 1][k - n_s].image
+            faded.append(image is not v.image)
+            images.append(image)
+            depths.append(v.depth)
+            dyn.append(v.dynamic)
+            cams.append(v.cam)
+            ks.append(v.k)
+    images, coverage = _camera_effects(p, images, seed)
     depth = np.stack(depths)
     valid = depth > 0
+    valid[np.asarray(faded, bool)] = False
+    if coverage is not None:
+        valid &= coverage <= 0.5
     box = None
     if p.overlay is not None:
         box = overlay_box(p.overlay, width, height)
@@ -170,6 +240,11 @@ def render_preset(
         "zoom": zoom,
         "notes": list(p.notes),
         "shot_cuts": cuts,
+        "dissolves": [[c - fade // 2, c - fade // 2 + fade] for c in cuts] if fade else [],
+        "exposure": None if p.exposure is None else {"gain0": p.exposure.gain0, "gain1": p.exposure.gain1},
+        "occluder": None
+        if coverage is None
+        else {"coverage": [round(float(c.mean()), 4) for c in coverage], "rgb": list(p.occluder.rgb)},
         "shots": shots_meta,
         "overlay_box": list(box) if box is not None else None,
         "motion_blur": None if p.blur is None else {"subframes": p.blur.subframes, "shutter": p.blur.shutter},
@@ -178,7 +253,8 @@ def render_preset(
             "cam_from_worlds": "camera-from-world [R|t], OpenCV axes (x right, y down, z forward); each shot has its own world frame, z up",
             "intrinsics": "pixels, pixel centres at integer coordinates, per frame",
             "dynamic_masks": "255 where a moving object covers the pixel centre",
-            "masks": "255 where depth is valid and not under the burned-in overlay",
+            "masks": "255 where depth is valid, not under the overlay or the occluder, and not in a cross-fade",
+            "dissolves": "[first, stop) frame ranges of each cross-fade; its frames' GT is the shot they belong to",
         },
     }
     return SynthClip(

@@ -2,7 +2,8 @@
 
 A preset is one or more :class:`Shot` (a world layout from :mod:`annotate.synth.worlds`, a camera
 path and lens from :mod:`annotate.synth.trajectories`, a number of movers), plus optional effects
-(motion blur, a burned-in overlay) and the verdict we expect the prefilter stage to give.
+(motion blur, a burned-in overlay, an exposure ramp, a near occluder, cross-fades between shots;
+:mod:`annotate.synth.effects`) and the verdict we expect the prefilter stage to give.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from annotate.synth.effects import Exposure, Occluder
 from annotate.synth.trajectories import CameraPath, Lens, Orbit, Sweep
 from annotate.synth.worlds import WORLDS
 
@@ -67,7 +69,8 @@ class Overlay:
 @dataclass(frozen=True)
 class Preset:
     """A named synthetic clip recipe. ``n_frames`` and ``fps`` are defaults (the CLI can change
-    the frame count); ``verdict``/``reason`` are what the prefilter should say about it."""
+    the frame count); ``verdict``/``reason`` are what the prefilter should say about it. ``dissolve``:
+    frames of the cross-fade centred on each shot boundary (0: hard cuts)."""
 
     name: str
     description: str
@@ -78,6 +81,9 @@ class Preset:
     fps: float = 15.0
     blur: Blur | None = None
     overlay: Overlay | None = None
+    exposure: Exposure | None = None
+    occluder: Occluder | None = None
+    dissolve: int = 0
     notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -175,6 +181,37 @@ PRESETS: dict[str, Preset] = {
                 Shot("street", Sweep((0.0, -4.0, 1.6), (0.0, 3.0, 1.6), 3.0, -3.0, -3.0, -3.0), share=0.5),
             ),
             n_frames=36,
+        ),
+        Preset(
+            "dissolve",
+            "an orbit in a room, then a 10-frame cross-fade to a street walk",
+            Verdict.REJECT_HARD,
+            "dissolve: a gradual transition between two shots",
+            (
+                Shot("room", Orbit(arc_deg=60.0), share=0.5),
+                Shot("street", Sweep((0.0, -4.0, 1.6), (0.0, 3.0, 1.6), 3.0, -3.0, -3.0, -3.0), share=0.5),
+            ),
+            n_frames=36,
+            dissolve=10,
+        ),
+        Preset(
+            "fast-pan",
+            "hand-held pan of 10 deg per frame about a fixed centre, light motion blur, exposure drifting",
+            Verdict.REJECT_SOFT,
+            "fast rotation without translation: continuous, no cut, depth unobservable",
+            (Shot("room", Sweep((0.5, -4.5, 1.6), (0.5, -4.5, 1.6), -115.0, 115.0, -10.0, -4.0)),),
+            n_frames=24,
+            blur=Blur(3, 0.08),
+            exposure=Exposure(0.7, 1.3),
+        ),
+        Preset(
+            "occluder",
+            "room orbit while a near out-of-focus object sweeps across the lens",
+            Verdict.REJECT_HARD,
+            "physical obstruction: a near object covers much of the lens in some frames",
+            (Shot("room", Orbit(start_deg=-70.0)),),
+            n_frames=30,
+            occluder=Occluder(start=11, frames=3, mottle=0.6, edge=0.03),
         ),
         Preset(
             "motion-blur",

@@ -37,17 +37,19 @@ def pick_codec() -> str:
         return "mpeg4"
 
 
-def encode_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 0) -> str:
+def encode_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 0, speed: str = "medium") -> str:
     """Write (H, W, 3) uint8 RGB frames (even H and W) to ``path`` as yuv420p at ``fps``. Every frame
     becomes exactly one decoded frame, in order. ``crf``: libx264 quality, 0 = lossless (the MPEG-4
-    fallback is always lossy). Returns the codec used. Not atomic: write to a temp path and rename."""
+    fallback is always lossy); ``speed``: libx264 preset (``ultrafast`` ... ``veryslow``; a lossless
+    stream decodes to the same frames whatever the preset). Returns the codec used. Not atomic: write to
+    a temp path and rename."""
     codec = pick_codec()
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), mode="w") as container:
         stream = container.add_stream(codec, rate=rate)
         stream.pix_fmt = "yuv420p"
         if codec == "libx264":
-            stream.options = {"crf": str(crf), "preset": "medium", "threads": "1"}
+            stream.options = {"crf": str(crf), "preset": speed, "threads": "1"}
         else:
             stream.bit_rate = 20_000_000
             stream.options = {"qscale": "2"}
@@ -71,6 +73,28 @@ def decode_frames(path: str | Path) -> np.ndarray:
     """All frames of the first video stream as (N, H, W, 3) uint8 RGB."""
     with av.open(str(path)) as container:
         return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
+
+
+def encode_image_folder(
+    folder: str | Path, path: str | Path, *, fps: float, max_side: int, speed: str = "ultrafast"
+) -> str:
+    """Encode the images of ``folder`` (``.png`` / ``.jpg`` / ``.jpeg``, file-name order; grey ones as RGB)
+    to ``path`` as a lossless ``fps`` video, each shrunk (INTER_AREA) to at most ``max_side`` pixels on its
+    longest side and to even width and height. Returns the codec used."""
+    import cv2
+
+    files = sorted(f for f in Path(folder).iterdir() if f.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    if not files:
+        raise ValueError(f"no images in {folder}")
+
+    def frames() -> Iterable[np.ndarray]:
+        for f in files:
+            rgb = cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            s = min(1.0, max_side / max(rgb.shape[:2]))
+            w, h = 2 * max(1, round(rgb.shape[1] * s / 2)), 2 * max(1, round(rgb.shape[0] * s / 2))
+            yield cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+    return encode_mp4(path, frames(), fps, speed=speed)
 
 
 def encode_png_dir(frames_dir: str | Path, path: str | Path, fps: float, crf: int = 0) -> str:
