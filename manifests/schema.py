@@ -12,6 +12,7 @@ from collections.abc import Iterable, Mapping
 
 import pyarrow as pa
 
+#: Schema version of a stage that declares none of its own.
 SCHEMA_VERSION = 1
 
 #: Columns that differ between two runs of the same work; ignored when comparing runs.
@@ -50,22 +51,23 @@ class SchemaError(ValueError):
     """A row or a Parquet file does not match the declared schema of its stage."""
 
 
-def stage_schema(stage: str, fields: Iterable[pa.Field]) -> pa.Schema:
-    """The full schema of a stage: common columns, then the stage's own ``fields``."""
+def stage_schema(stage: str, fields: Iterable[pa.Field], version: int = SCHEMA_VERSION) -> pa.Schema:
+    """The full schema of a stage: common columns, then the stage's own ``fields``; ``version`` (the rows'
+    ``schema_version``) goes up when the stage's columns change."""
     own = list(fields)
     clash = [f.name for f in own if f.name in COMMON_NAMES]
     if clash:
         raise SchemaError(f"stage {stage!r} redeclares common columns {clash}")
-    meta = {b"stage": stage.encode(), b"schema_version": str(SCHEMA_VERSION).encode()}
+    meta = {b"stage": stage.encode(), b"schema_version": str(version).encode()}
     return pa.schema(list(COMMON_FIELDS) + own, metadata=meta)
 
 
 _REGISTRY: dict[str, pa.Schema] = {}
 
 
-def register_schema(stage: str, fields: Iterable[pa.Field]) -> pa.Schema:
-    """Declare (or re-declare identically) the schema of ``stage``; returns it."""
-    schema = stage_schema(stage, fields)
+def register_schema(stage: str, fields: Iterable[pa.Field], version: int = SCHEMA_VERSION) -> pa.Schema:
+    """Declare (or re-declare identically) the schema of ``stage`` at ``version``; returns it."""
+    schema = stage_schema(stage, fields, version)
     old = _REGISTRY.get(stage)
     if old is not None and not old.equals(schema):
         raise SchemaError(f"stage {stage!r} already has a different schema")
@@ -78,6 +80,11 @@ def get_schema(stage: str) -> pa.Schema:
         return _REGISTRY[stage]
     except KeyError:
         raise SchemaError(f"no manifest schema registered for stage {stage!r}") from None
+
+
+def schema_version(schema: pa.Schema) -> int:
+    """The ``schema_version`` a stage's rows carry (from the schema's metadata)."""
+    return int(schema.metadata[b"schema_version"])
 
 
 def registered_stages() -> list[str]:

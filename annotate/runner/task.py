@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from manifests.parquet_io import rows_to_table
-from manifests.schema import SCHEMA_VERSION, SchemaError, Status
+from manifests.schema import SchemaError, Status, schema_version
 from stages.base import ClipInput, Stage, StageContext, StageResult
 from stages.common.layout import commit_dir
 
@@ -71,7 +71,7 @@ def _plain(value: Any) -> Any:
 
 def base_row(task: Task, started: dt.datetime, seconds: float) -> dict[str, Any]:
     return {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": schema_version(task.stage.schema),
         "clip_id": task.clip.clip_id,
         "stage": task.stage.name,
         "stage_version": task.stage.version,

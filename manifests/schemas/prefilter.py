@@ -11,6 +11,8 @@ PREFILTER = register_schema(
     [
         pa.field("classification", pa.string()),  # ACCEPT | REJECT_HARD | REJECT_SOFT
         pa.field("verdict_reason", pa.string()),  # the backend's reason (also the row's reason when rejected)
+        pa.field("reason_code", pa.string()),  # first reason's stable code, e.g. prefilter.shot_cut; null for a VLM
+        pa.field("reason_codes", pa.list_(pa.string())),  # every reason's code, in the reason's order
         pa.field("scene_dynamics", pa.string()),  # Static | Dynamic
         pa.field("backend", pa.string()),  # heuristic | openai | transformers
         pa.field("model", pa.string()),  # VLM model name / path; null for heuristic
@@ -22,6 +24,10 @@ PREFILTER = register_schema(
         pa.field("n_cuts", pa.int32()),
         pa.field("cut_score_max", pa.float64()),  # flow-compensated grey residual of the worst pair, 0-255
         pa.field("cut_score_margin", pa.float64()),  # largest non-cut pair score / cut_min_score
+        pa.field("cut_candidates", pa.int32()),  # pairs past the residual bar, before the scene-continuity test
+        pa.field("cut_colour_jump_min", pa.float64()),  # smallest colour jump (across / within) of a confirmed cut
+        pa.field("n_dissolves", pa.int32()),
+        pa.field("n_obstructions", pa.int32()),  # refuted cuts whose nearest frames did not see the scene
         pa.field("flat_fraction", pa.float64()),  # pixels with exactly zero gradient (median over frames)
         pa.field("palette_colours", pa.int32()),  # 5-bit colours covering 99 % of pixels (median)
         pa.field("blur_ratio", pa.float64()),  # gradient energy along / across the motion (median over moving frames)
@@ -34,4 +40,5 @@ PREFILTER = register_schema(
         pa.field("moving_fraction", pa.float64()),  # per-frame independently moving pixels (configured quantile)
         pa.field("dynamic_dominance", pa.float64()),  # median per-frame moving fraction
     ],
+    version=2,
 )

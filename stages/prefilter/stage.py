@@ -9,7 +9,8 @@ dynamics Static / Dynamic) from one of three backends (``Config.backend``):
   ``n_frames`` frames as images) (:mod:`.openai_backend`);
 - ``transformers``: a local VLM directory (:mod:`.transformers_backend`).
 
-A non-ACCEPT verdict is a rejection (the row keeps every column). A VLM answer that does not match the
+A non-ACCEPT verdict is a rejection (the row keeps every column); the heuristic backend gives each reason a
+stable code (``reason_code``: the first; ``reason_codes``: all, :class:`~stages.prefilter.reasons.ReasonCode`). A VLM answer that does not match the
 schema is a failed row (:class:`~stages.prefilter.prompt.InvalidAnswer`, the raw text truncated in the
 error message); the whole raw text is kept as ``clips/<clip_id>/logs/prefilter.raw_answer.txt`` (the
 runner removes the artifact directory of a failed task). Artifacts: ``verdict.json`` (verdict and scores).
@@ -63,7 +64,17 @@ class Config(StageConfig):
     cut_ratio: float = 3.0  #: ... and at least this times the median of the pairs around it
     cut_window: int = 12  #: pairs on each side for that median
     cut_reject_folders: bool = False  #: image folders: reject on cuts too (a folder may be a sparse photo set)
-    cut_min_inliers: int = 30  #: image folders: a candidate cut is kept when fewer SIFT/F inliers link its frames
+    cut_min_inliers: int = 30  #: a candidate cut stays when no frame pair across it has this many SIFT/F inliers
+    #: dense-pass frames c - o before and c - 1 + o after a candidate cut at c that are matched across it
+    cut_offsets: tuple[int, ...] = (1, 2, 4, 8)
+    #: ... and when the hue-saturation histogram moves at least this far (Bhattacharyya, 0-1) across it
+    cut_colour_min: float = 0.3
+    #: ... and at least this times the most it moves between neighbouring frames on one side (the bikes
+    #: video's cuts: 3.1-7.4; a 44-degree viewpoint jump around the fox: 1.4)
+    cut_colour_ratio: float = 2.0
+    dissolve_frames: int = 12  #: dissolve test window, dense-pass frames (a cross-fade up to this long is found)
+    #: a window is gradual when no consecutive step moves the histogram more than this share of its move
+    dissolve_max_step: float = 0.5
     screen_min_flat: float = 0.5  #: screen recording: at least this share of pixels exactly flat ...
     screen_max_palette: int = 150  #: ... and at most this many colours cover 99 % of pixels (terminal: 18)
     blur_max_ratio: float = 0.5  #: severe motion blur: gradient ratio along/across motion below this
@@ -100,7 +111,7 @@ class Config(StageConfig):
 @register
 class PrefilterStage(Stage):
     name = "prefilter"
-    version = 2
+    version = 3
     requires = ("ingest",)
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
@@ -136,7 +147,8 @@ class PrefilterStage(Stage):
             entries, frames = read_all(ingest_dir)
             res = classify(cfg, frames, entries, clip.source, row.get("source_kind") or "video")
             verdict = res.verdict
-            columns.update(res.scores, cut_frames=res.cut_frames)
+            codes = [str(c) for c in res.codes]
+            columns.update(res.scores, cut_frames=res.cut_frames, reason_code=codes[0], reason_codes=codes)
         else:
             if self._vlm is None:
                 self.setup()

@@ -1,24 +1,26 @@
 """The heuristic backend: measure what the paper's prompt asks about, then apply its rules in order.
 
-Step 1 (REJECT_HARD): shot cuts, non-physical content (screen recording / UI), severe motion blur, heavy
-static overlay. Step 2 (REJECT_SOFT): stationary camera, rotation/zoom only (no parallax), lack of
-texture, dynamic dominance. Step 3: Static / Dynamic. Every score is returned (manifest columns) and
-every threshold comes from :class:`~stages.prefilter.stage.Config`.
+Step 1 (REJECT_HARD): shot cuts and dissolves, non-physical content (screen recording / UI), severe
+motion blur, heavy static overlay, a physical obstruction of the lens. Step 2 (REJECT_SOFT): stationary
+camera, rotation/zoom only (no parallax), lack of texture, dynamic dominance. Step 3: Static / Dynamic.
+Every score is returned (manifest columns), every threshold comes from
+:class:`~stages.prefilter.stage.Config`, and every reason has a :class:`~stages.prefilter.reasons.ReasonCode`.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
 from stages.prefilter.frames import common_size, to_gray
-from stages.prefilter.heuristic import blur, cuts, dynamics, overlay, parallax, synthetic_content, texture
+from stages.prefilter.heuristic import blur, dynamics, overlay, parallax, synthetic_content, texture
+from stages.prefilter.heuristic.transitions import find_transitions
 from stages.prefilter.prompt import Verdict
+from stages.prefilter.reasons import ReasonCode
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +30,7 @@ class HeuristicResult:
     verdict: Verdict
     scores: dict[str, Any]  # manifest columns
     cut_frames: list[int]  # source frame indices (videos) or ingest frame positions (folders)
+    codes: tuple[ReasonCode, ...]  # one per reason of the verdict, in its order
 
 
 def classify(
@@ -38,17 +41,8 @@ def classify(
     frames = common_size(frames)
     gray = [to_gray(f, cfg.work_side) for f in frames]
 
-    # shot cuts: a dense low-res pass of the video (exact source indices), or the ingest frames (folders)
-    if source_kind == "video" and cfg.cut_dense:
-        idx, dense = cuts.dense_grey(Path(source), max_side=cfg.cut_side, max_frames=cfg.cut_max_frames)
-    else:
-        idx, dense = list(range(len(frames))), [to_gray(f, cfg.cut_side) for f in frames]
-    cut_scores = cuts.pair_scores(dense)
-    cut_at = cuts.find_cuts(cut_scores, min_score=cfg.cut_min_score, ratio=cfg.cut_ratio, window=cfg.cut_window)
-    if source_kind != "video" or not cfg.cut_dense:
-        # sparse frames: flow cannot follow large motion; a cut must also break the rigid scene
-        cut_at = [c for c in cut_at if not cuts.shares_scene(gray[c - 1], gray[c], min_inliers=cfg.cut_min_inliers)[0]]
-    cut_frames = [int(idx[c]) for c in cut_at]
+    tr = find_transitions(cfg, source, source_kind, frames)
+    cut_frames = tr.cut_frames
 
     flat, palette = synthetic_content.flat_and_palette([_shrink(f, cfg.work_side) for f in frames])
     screen = flat >= cfg.screen_min_flat and palette <= cfg.screen_max_palette
@@ -82,9 +76,7 @@ def classify(
     scene = "Dynamic" if dyn_q >= cfg.dynamic_min_fraction else "Static"
 
     scores: dict[str, Any] = {
-        "n_cuts": len(cut_frames),
-        "cut_score_max": float(cut_scores.max()) if len(cut_scores) else 0.0,
-        "cut_score_margin": cuts.score_margin(cut_scores, cut_at, cfg.cut_min_score),
+        **tr.scores,
         "flat_fraction": flat,
         "palette_colours": palette,
         "blur_ratio": ratio,
@@ -97,33 +89,66 @@ def classify(
         "moving_fraction": dyn_q,
         "dynamic_dominance": dominance,
     }
-    reasons_hard = []
+    hard: list[tuple[ReasonCode, str]] = []
     if cut_frames and (source_kind == "video" or cfg.cut_reject_folders):
-        reasons_hard.append(f"shot cuts at source frames {cut_frames}")
+        hard.append((ReasonCode.SHOT_CUT, f"shot cuts at source frames {cut_frames}"))
+    if tr.dissolves:
+        spans = ", ".join(f"{a}-{b}" for a, b in tr.dissolves)
+        hard.append((ReasonCode.DISSOLVE, f"dissolve (gradual transition between two shots) over frames {spans}"))
     if screen:
-        reasons_hard.append(f"screen recording / graphics ({flat:.0%} flat pixels, {palette} colours)")
+        hard.append(
+            (ReasonCode.SCREEN_RECORDING, f"screen recording / graphics ({flat:.0%} flat pixels, {palette} colours)")
+        )
     if n_moving >= cfg.blur_min_frames and ratio < cfg.blur_max_ratio:
-        reasons_hard.append(f"severe motion blur (gradient ratio {ratio:.2f} along motion)")
+        hard.append((ReasonCode.MOTION_BLUR, f"severe motion blur (gradient ratio {ratio:.2f} along motion)"))
     if ov >= cfg.overlay_max_fraction:
-        reasons_hard.append(f"static overlay covering {ov:.1%} of the frame at {box}")
-    if reasons_hard:
-        return HeuristicResult(Verdict("REJECT_HARD", "; ".join(reasons_hard), scene), scores, cut_frames)
-    reasons_soft = []
+        hard.append((ReasonCode.OVERLAY, f"static overlay covering {ov:.1%} of the frame at {box}"))
+    for a, b, share in tr.obstructions:
+        hard.append(
+            (
+                ReasonCode.OBSTRUCTION,
+                f"obstruction: frames {a}-{b} lose {share:.0%} of the scene the frames around them share",
+            )
+        )
+    if hard:
+        return _result("REJECT_HARD", hard, scene, scores, cut_frames)
+    soft: list[tuple[ReasonCode, str]] = []
     if par.n_pairs == 0:
         # nothing was measured: no frame pair shares enough verified matches (SIFT fails the two Sacre-Coeur
         # photos of LightGlue's demo, and so does the matches stage): not evidence of a still camera
-        reasons_soft.append("camera motion unmeasurable: no two frames share 15 matches a fundamental matrix explains")
+        soft.append(
+            (
+                ReasonCode.MOTION_UNMEASURABLE,
+                "camera motion unmeasurable: no two frames share 15 matches a fundamental matrix explains",
+            )
+        )
     elif not moving_camera:
-        reasons_soft.append(f"stationary camera (median motion {par.motion:.4f} of the diagonal)")
+        soft.append((ReasonCode.STATIONARY, f"stationary camera (median motion {par.motion:.4f} of the diagonal)"))
     elif par.parallax < cfg.parallax_min:
-        reasons_soft.append(f"rotation/zoom only: no parallax (homography residual {par.parallax:.4f} of the diagonal)")
+        soft.append(
+            (
+                ReasonCode.ROTATION_ONLY,
+                f"rotation/zoom only: no parallax (homography residual {par.parallax:.4f} of the diagonal)",
+            )
+        )
     if tex < cfg.texture_min_fraction:
-        reasons_soft.append(f"lack of texture ({tex:.0%} of cells textured)")
+        soft.append((ReasonCode.TEXTURELESS, f"lack of texture ({tex:.0%} of cells textured)"))
     if dominance > cfg.dominance_max:
-        reasons_soft.append(f"dynamic dominance ({dominance:.0%} of pixels moving)")
-    if reasons_soft:
-        return HeuristicResult(Verdict("REJECT_SOFT", "; ".join(reasons_soft), scene), scores, cut_frames)
-    return HeuristicResult(Verdict("ACCEPT", "Good candidate", scene), scores, cut_frames)
+        soft.append((ReasonCode.DYNAMIC_DOMINANCE, f"dynamic dominance ({dominance:.0%} of pixels moving)"))
+    if soft:
+        return _result("REJECT_SOFT", soft, scene, scores, cut_frames)
+    return _result("ACCEPT", [(ReasonCode.ACCEPT, "Good candidate")], scene, scores, cut_frames)
+
+
+def _result(
+    classification: str,
+    reasons: list[tuple[ReasonCode, str]],
+    scene: str,
+    scores: dict[str, Any],
+    cut_frames: list[int],
+) -> HeuristicResult:
+    verdict = Verdict(classification, "; ".join(text for _, text in reasons), scene)
+    return HeuristicResult(verdict, scores, cut_frames, tuple(code for code, _ in reasons))
 
 
 def _shrink(rgb: np.ndarray, max_side: int) -> np.ndarray:

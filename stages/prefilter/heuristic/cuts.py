@@ -49,18 +49,30 @@ def find_cuts(scores: np.ndarray, *, min_score: float, ratio: float, window: int
     return cuts
 
 
-def dense_grey(source: str | Path, *, max_side: int, max_frames: int) -> tuple[list[int], list[np.ndarray]]:
+def dense_grey(
+    source: str | Path, *, max_side: int, max_frames: int
+) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
     """Decode a video at small size: every frame, or an even stride when it has more than ``max_frames``.
 
-    Returns (decoded-frame indices, grey uint8 frames).
+    Returns (decoded-frame indices, grey uint8 frames, (18, 8) hue-saturation histograms summing to 1).
     """
     info = probe(source, count="packets")
     step = max(1, int(np.ceil(info.n_frames / max_frames)))
     idx = list(range(0, info.n_frames, step))
-    frames = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for _, f in read_frames(source, idx, max_side=max_side)]
+    frames, hists = [], []
+    for _, f in read_frames(source, idx, max_side=max_side):
+        frames.append(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY))
+        hists.append(hs_histogram(f))
     idx = idx[: len(frames)]
     log.debug("dense pass of %s: %d frames at stride %d", source, len(frames), step)
-    return idx, frames
+    return idx, frames, hists
+
+
+def hs_histogram(rgb: np.ndarray) -> np.ndarray:
+    """(18, 8) float32 hue-saturation histogram of an RGB uint8 frame, summing to 1."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    h = cv2.calcHist([hsv], [0, 1], None, [18, 8], [0, 180, 0, 256])
+    return cv2.normalize(h, None, 1, 0, cv2.NORM_L1)
 
 
 def score_margin(scores: np.ndarray, cuts: list[int], min_score: float) -> float:
