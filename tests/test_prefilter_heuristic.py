@@ -35,7 +35,12 @@ SHARED = {
     "fox": "instant_ngp_fox/images",
 }
 SYNTH = ("static-orbit", "static-forward", "rotation-only", "static-camera-dynamic", "shot-cut", "motion-blur",
-         "overlay", "dynamic-people")  # fmt: skip
+         "overlay", "dynamic-people", "fast-pan", "occluder", "dissolve")  # fmt: skip
+#: the reason code each synthetic preset's verdict must carry first
+CODES = {"shot-cut": "prefilter.shot_cut", "dissolve": "prefilter.dissolve", "occluder": "prefilter.obstruction",
+         "fast-pan": "prefilter.rotation_only", "rotation-only": "prefilter.rotation_only",
+         "motion-blur": "prefilter.motion_blur", "overlay": "prefilter.overlay",
+         "static-camera-dynamic": "prefilter.stationary", "static-orbit": "prefilter.accept"}  # fmt: skip
 
 
 def run_prefilter(workdir: Path, sources: list[Path], config: dict | None = None) -> dict[str, dict]:
@@ -126,8 +131,7 @@ def test_shared_cases_get_their_expected_verdicts(shared_data, tmp_path):
     got = {k: (r["classification"], r["scene_dynamics"]) for k, r in rows.items()}
     bikes = rows["bikes"]
     assert bikes["classification"] == "REJECT_HARD" and bikes["status"] == "rejected"
-    assert len(bikes["cut_frames"]) == len(SHOT_STARTS) - 1
-    assert all(min(abs(c - s) for s in SHOT_STARTS[1:]) <= 2 for c in bikes["cut_frames"]), bikes["cut_frames"]
+    assert bikes["cut_frames"] == SHOT_STARTS[1:] and bikes["reason_code"] == "prefilter.shot_cut"
     assert bikes["cut_score_margin"] < 0.9  # every continuous pair at least 10 % below the cut bar
     assert got["terminal"][0] == "REJECT_HARD" and rows["terminal"]["flat_fraction"] > 1.5 * cfg.screen_min_flat
     assert got["people"] == ("REJECT_SOFT", "Dynamic")
@@ -156,7 +160,13 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
         meta = json.loads((synth_suite / "gt" / p / "meta.json").read_text())
         assert by[p]["classification"] == meta["expected_verdict"], (p, by[p]["reason"])
     assert by["static-camera-dynamic"]["scene_dynamics"] == "Dynamic"
+    assert {p: by[p]["reason_code"] for p in CODES} == CODES
+    assert {r["schema_version"] for r in by.values()} == {2}
     assert by["shot-cut"]["cut_frames"] == [18]
+    for p in ("fast-pan", "occluder", "dissolve"):  # continuous footage, or a gradual transition: no cut
+        assert by[p]["cut_frames"] == [] and by[p]["n_cuts"] == 0, (p, by[p]["reason"])
+    assert by["dissolve"]["n_dissolves"] == 1 and by["occluder"]["n_obstructions"] == 1
+    assert by["fast-pan"]["blur_ratio"] > 1.2 * cfg.blur_max_ratio  # light blur: not "edges lost"
     assert by["motion-blur"]["blur_ratio"] < 0.85 * cfg.blur_max_ratio
     assert by["overlay"]["overlay_fraction"] > 1.5 * cfg.overlay_max_fraction
     assert by["rotation-only"]["parallax"] < 0.7 * cfg.parallax_min

@@ -201,7 +201,7 @@ PRESETS: dict[str, Preset] = {
             "fast rotation without translation: continuous, no cut, depth unobservable",
             (Shot("room", Sweep((0.5, -4.5, 1.6), (0.5, -4.5, 1.6), -115.0, 115.0, -10.0, -4.0)),),
             n_frames=24,
-            blur=Blur(3, 0.08),
+            blur=Blur(3, 0.04),
             exposure=Exposure(0.7, 1.3),
         ),
         Preset(

@@ -69,8 +69,8 @@ class Config(StageConfig):
     cut_offsets: tuple[int, ...] = (1, 2, 4, 8)
     #: ... and when the hue-saturation histogram moves at least this far (Bhattacharyya, 0-1) across it
     cut_colour_min: float = 0.3
-    #: ... and at least this times the most it moves between neighbouring frames on one side (the bikes
-    #: video's cuts: 3.1-7.4; a 44-degree viewpoint jump around the fox: 1.4)
+    #: ... and at least this times the most it moves between neighbouring frames on one side (a cut's
+    #: colours jump; a hand-held camera's large viewpoint change over one scene keeps them)
     cut_colour_ratio: float = 2.0
     dissolve_frames: int = 12  #: dissolve test window, dense-pass frames (a cross-fade up to this long is found)
     #: a window is gradual when no consecutive step moves the histogram more than this share of its move

@@ -103,13 +103,9 @@ def classify(
         hard.append((ReasonCode.MOTION_BLUR, f"severe motion blur (gradient ratio {ratio:.2f} along motion)"))
     if ov >= cfg.overlay_max_fraction:
         hard.append((ReasonCode.OVERLAY, f"static overlay covering {ov:.1%} of the frame at {box}"))
-    for a, b, share in tr.obstructions:
-        hard.append(
-            (
-                ReasonCode.OBSTRUCTION,
-                f"obstruction: frames {a}-{b} lose {share:.0%} of the scene the frames around them share",
-            )
-        )
+    for a, b in tr.obstructions:
+        text = f"obstruction: frames {a}-{b} do not see the scene the frames around them share"
+        hard.append((ReasonCode.OBSTRUCTION, text))
     if hard:
         return _result("REJECT_HARD", hard, scene, scores, cut_frames)
     soft: list[tuple[ReasonCode, str]] = []

@@ -1,10 +1,11 @@
-"""Shot cuts: a frame that the previous one cannot be warped into.
+"""Shot-cut candidates: a frame that the previous one cannot be warped into.
 
 Score of a consecutive pair (a, b): the mean absolute grey difference (0-255) between ``a`` and ``b``
 warped back onto ``a`` by dense flow, on a small blurred copy. Continuous footage, even with fast
 motion, is explained by flow (a few grey levels); a cut is not (tens). A pair is a cut when its score is
 at least ``min_score`` and ``ratio`` times the median score of the ``window`` pairs around it (so a
-noisy or fast clip raises its own bar).
+noisy or fast clip raises its own bar). Flow cannot follow large motion, so a candidate is only a
+candidate: :mod:`.continuity` decides. The SIFT helpers here serve that test and the parallax measures.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stages.common.usac import find_fundamental
 from stages.ingest.media import probe, read_frames
 from stages.prefilter.heuristic.flow import dis_flow, warp_back
 
@@ -101,23 +101,3 @@ def match_features(
     if not good:
         return empty, empty
     return pa[[m.queryIdx for m in good]], pb[[m.trainIdx for m in good]]
-
-
-def sift_matches(
-    a: np.ndarray, b: np.ndarray, n_features: int = 1000, ratio: float = 0.8
-) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT matches (Lowe's ratio test) between grey frames ``a`` and ``b`` (any sizes): (M, 2) float32
-    pixel positions in ``a`` and in ``b``; empty when either frame has fewer than 8 features."""
-    return match_features(sift_features(a, n_features), sift_features(b, n_features), ratio)
-
-
-def shares_scene(a: np.ndarray, b: np.ndarray, *, min_inliers: int) -> tuple[bool, int]:
-    """Do grey frames ``a`` and ``b`` see the same rigid scene? SIFT + ratio test + fundamental-matrix
-    RANSAC; (inliers >= min_inliers, inliers). Confirms a candidate cut where frames are sparse (image
-    folders), where flow cannot follow large motion."""
-    pa, pb = sift_matches(a, b)
-    if len(pa) < 8:
-        return False, len(pa)
-    F, inl = find_fundamental(pa, pb, 1.5)
-    n = int(inl.sum()) if F is not None and inl is not None else 0
-    return n >= min_inliers, n
