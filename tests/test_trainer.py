@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -56,7 +57,7 @@ def test_schedule_warms_up_then_decays_to_the_floor():
     cfg = OptimConfig()
     factors = [lr_factor(s, 200, cfg) for s in range(200)]
     assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0)  # 5 % of 200 = 10 steps
-    assert all(a >= b for a, b in zip(factors[9:], factors[10:], strict=False))
+    assert all(a >= b for a, b in itertools.pairwise(factors[9:]))
     assert factors[-1] == pytest.approx(cfg.final_lr_ratio, abs=1e-3)
 
 
