@@ -137,5 +137,5 @@ def test_tiny_overfits_one_scene_and_scores_through_predict_and_eval(synth_root,
     out = subprocess.run(_annotate("eval", "--pred", str(pred), "--gt", str(synth_root / "gt"), "--json"),
                          check=True, capture_output=True, text=True).stdout  # fmt: skip
     scores = json.loads(out.splitlines()[0])
-    assert scores["auc30"] >= 90 and scores["delta_1_25"] >= 90, scores
+    assert scores["auc30"] >= 90 and scores["delta125"] >= 90, scores
     assert np.isfinite(scores["auc3"])

@@ -57,6 +57,8 @@ class TrainConfig:
     """Newest checkpoints kept on disk."""
     log_every: int = 10
     """Steps between metric lines."""
+    max_seconds: float | None = None
+    """Wall-clock budget: the run checkpoints and stops after the first step past it (a fixed-budget run)."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """Frame choice and augmentation."""
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -179,7 +181,8 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
         opt.step()
         sched.step()
         done = step + 1
-        if metrics is not None and (done % cfg.log_every == 0 or done == cfg.steps or step == start):
+        last_step = done == cfg.steps or (cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds)
+        if metrics is not None and (done % cfg.log_every == 0 or last_step or step == start):
             record: dict[str, Any] = {"step": done, "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - t0}
             record |= {k: float(v.detach()) for k, v in parts.items()}
             if grad_norm is not None:
@@ -187,11 +190,19 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
             metrics.write(json.dumps(record) + "\n")
             metrics.flush()
             log.info("step %d/%d loss %.4f", done, cfg.steps, record["loss"])
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+        out_of_time = cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds
+        if distributed:
+            flag = torch.tensor([float(out_of_time)], device=device)
+            dist.all_reduce(flag)
+            out_of_time = bool(flag.item() > 0)
+        if done % cfg.checkpoint_every == 0 or done == cfg.steps or out_of_time:
             if rank == 0:
                 last_ckpt = save_checkpoint(run, done, model, opt, sched, cfg.keep_checkpoints)
             if distributed:
                 dist.barrier()
+        if out_of_time:
+            log.info("time budget of %.0f s spent after %d steps", cfg.max_seconds, done)
+            break
     if metrics is not None:
         metrics.close()
     if distributed:

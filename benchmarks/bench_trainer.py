@@ -1,0 +1,136 @@
+"""Train the `tiny` VGGT-Ω for a fixed CPU budget on synthetic scenes (plus scenes the pipeline exported) and
+score it on held-out scenes with `annotate eval`, beside the untrained model and a constant predictor.
+
+    python benchmarks/bench_trainer.py [--budget-min 30] [--seeds 25] [--heldout 3] [--export sample/work/export]
+
+Training scenes: every static and dynamic preset of `annotate synth` at seeds 0..seeds-1 (9 presets x seeds
+scenes, 8 frames at 128x96); held-out scenes: the same presets at seeds 1000.. (other worlds). The constant
+predictor puts every camera at identity rotation and the origin (translation direction undefined, so its
+AUC is that of identity rotations), the median training focal length, and depth 1 everywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from annotate.synth.writer import synth_clip
+from annotate.trainer.batches import open_root
+from stages.common.layout import Scene, read_scene, write_scene
+
+PRESETS = (
+    "static-orbit", "static-forward", "static-wide", "rotation-only", "zoom", "dynamic-people",
+    "static-camera-dynamic", "textureless", "repetitive",
+)  # fmt: skip
+SIZE = (128, 96)
+FRAMES = 8
+
+
+def render(root: Path, seeds: range) -> list[Path]:
+    roots = []
+    for seed in seeds:
+        out = root / f"seed-{seed:04d}"
+        for name in PRESETS:
+            synth_clip(out, name, seed=seed, n_frames=FRAMES, size=SIZE)
+        roots.append(out)
+    return roots
+
+
+def annotate(*args: str) -> str:
+    return subprocess.run([sys.executable, "-m", "annotate.cli", *args], check=True, capture_output=True, text=True).stdout
+
+
+def constant_predictions(gt_root: Path, out: Path, focal_px: float) -> None:
+    for scene_dir in sorted(p for p in gt_root.iterdir() if p.is_dir()):
+        gt = read_scene(scene_dir, load_images=True)
+        n = len(gt.image_names)
+        h, w = gt.depths.shape[1:]
+        k = np.array([[focal_px, 0, w / 2 - 0.5], [0, focal_px, h / 2 - 0.5], [0, 0, 1]])
+        cams = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n, 1, 1))
+        write_scene(
+            out / scene_dir.name,
+            Scene(
+                image_names=gt.image_names, cam_from_worlds=cams, intrinsics=np.tile(k, (n, 1, 1)),
+                images=gt.images, depths=np.ones((n, h, w), np.float32), masks=np.ones((n, h, w), bool),
+                sources=gt.sources,
+            ),
+        )  # fmt: skip
+
+
+def mean_scores(lines: str) -> dict[str, float]:
+    rows = [json.loads(line) for line in lines.splitlines() if line.strip()]
+    keys = ("auc3", "auc30", "delta125", "focal_error_pct")
+    return {k: float(np.nanmean([r[k] if r[k] is not None else np.nan for r in rows])) for k in keys} | {
+        "scenes": len(rows)
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("bench_trainer"))
+    parser.add_argument("--budget-min", type=float, default=30.0)
+    parser.add_argument("--seeds", type=int, default=25)
+    parser.add_argument("--heldout", type=int, default=3)
+    parser.add_argument("--export", type=Path, default=Path("sample/work/export"))
+    parser.add_argument("--pixel-area", type=int, default=96 * 128)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    train_roots = render(args.work / "train", range(args.seeds))
+    held = render(args.work / "heldout", range(1000, 1000 + args.heldout))
+    print(f"rendered {len(train_roots) * len(PRESETS)} training and {len(held) * len(PRESETS)} held-out scenes "
+          f"in {time.perf_counter() - t0:.0f} s")  # fmt: skip
+    data = []
+    for r in train_roots:
+        data += ["--data", f"{r}:{0.8 / len(train_roots)}"]
+    if args.export.is_dir() and len(open_root(args.export).scene_names()):
+        data += ["--data", f"{args.export}:0.2"]
+        print(f"pipeline-exported scenes: {len(open_root(args.export).scene_names())} from {args.export}")
+    else:
+        print(f"no pipeline export at {args.export}: synthetic scenes only")
+    run = args.work / "run"
+    common = [f"sample.pixel_area={args.pixel_area}", "sample.frames=[2,8]", "checkpoint_every=200"]
+    sets = [x for s in common for x in ("--set", s)]
+    untrained = args.work / "untrained"
+    annotate("train", *data, "--out", str(untrained), *sets, "--set", "steps=1", "--set", "optim.lr=0")
+    t1 = time.perf_counter()
+    annotate("train", *data, "--out", str(run), *sets, "--set", "steps=100000",
+             "--set", f"max_seconds={args.budget_min * 60}")  # fmt: skip
+    train_s = time.perf_counter() - t1
+    steps = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["step"]
+    gt_dirs = [r / "gt" for r in held]
+    focal = float(np.median([read_scene(d, load_images=False).intrinsics[:, 0, 0].mean()
+                             for r in train_roots[:5] for d in sorted((r / "gt").iterdir())]))  # fmt: skip
+    results = {}
+    for label, ckpt in (("trained", run), ("untrained", untrained)):
+        ck = sorted((ckpt / "checkpoints").glob("step-*"))[-1]
+        lines = ""
+        for r, g in zip(held, gt_dirs, strict=True):
+            pred = args.work / f"pred-{label}" / r.name
+            frames = sorted((r / "frames").iterdir())
+            annotate("predict", str(ck), *map(str, frames), "--out", str(pred), "--pixel-area", str(args.pixel_area))
+            lines += annotate("eval", "--pred", str(pred), "--gt", str(g), "--json")
+        results[label] = mean_scores(lines)
+    lines = ""
+    for r, g in zip(held, gt_dirs, strict=True):
+        pred = args.work / "pred-constant" / r.name
+        constant_predictions(g, pred, focal)
+        lines += annotate("eval", "--pred", str(pred), "--gt", str(g), "--json")
+    results["constant"] = mean_scores(lines)
+    print(f"\n`tiny`, {steps} steps in {train_s / 60:.1f} min on this machine, "
+          f"{args.pixel_area} px per frame, 2-8 frames per sample\n")  # fmt: skip
+    print("| model | held-out scenes | AUC@3 | AUC@30 | δ<1.25 % | focal error % |")
+    print("|---|---|---|---|---|---|")
+    for label, r in results.items():
+        print(f"| {label} | {r['scenes']} | {r['auc3']:.1f} | {r['auc30']:.1f} | {r['delta125']:.1f} | "
+              f"{r['focal_error_pct']:.1f} |")  # fmt: skip
+    print(f"\n({(time.perf_counter() - t0) / 60:.1f} min in all)")
+
+
+if __name__ == "__main__":
+    main()
