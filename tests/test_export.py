@@ -31,6 +31,7 @@ from stages.export.stage import Config, ExportStage
 
 KEEP = [1, 2, 3, 4, 5]  # sfm "registered" frames 1..5 of 6: exported names are renumbered 00000..00004
 K1 = -0.08  # SIMPLE_RADIAL distortion of the synthetic sfm model
+F32_ATOL = 1e-5  # float32 rounding of poses (|t| < 10) and intrinsics (< 100 px) of the 96x72 clip
 
 
 @cache
@@ -109,10 +110,11 @@ def test_roundtrip_is_exact(exported: tuple[Path, dict]) -> None:
     clip = gt_clip()
     assert cols["scene_name"] == "strecha_fountain_p11" and cols["frames_written"] == 5
     assert cols["has_depth"] and cols["has_masks"] and cols["has_sparse"] and cols["geometry_stage"] == "consistency"
-    sc = read_scene(root / "strecha_fountain_p11")
+    sc = read_scene(root / "scenes" / "strecha_fountain_p11")
     assert sc.image_names == [f"{i:05d}.png" for i in range(5)] and sc.sources == KEEP
-    assert np.array_equal(sc.cam_from_worlds, clip.cam_from_worlds[KEEP])
-    assert np.array_equal(sc.intrinsics, clip.intrinsics[KEEP])
+    # float32 files: cameras within float32 rounding of the float64 ones, intrinsics back in our convention
+    assert np.allclose(sc.cam_from_worlds, clip.cam_from_worlds[KEEP], rtol=0, atol=F32_ATOL)
+    assert np.allclose(sc.intrinsics, clip.intrinsics[KEEP], rtol=0, atol=F32_ATOL)
     assert np.array_equal(np.stack(sc.images), clip.images[KEEP])
     valid = clip.valid_masks[KEEP]
     assert np.array_equal(sc.masks, valid)
@@ -130,7 +132,7 @@ def _independent_load(root: Path) -> list[dict]:
     """A loader written from the vggt-omega layout description only (cv2 / numpy / json / OpenEXR)."""
     out = []
     for name in (root / "sequence_list.txt").read_text().split():
-        d = root / name
+        d = root / "scenes" / name
         names = json.loads((d / "image_names.json").read_text())
         images = np.stack([cv2.imread(str(d / "images" / n))[..., ::-1] for n in names])
         depths = []
@@ -174,7 +176,8 @@ def _exr(key: str, data: bytes):
 def test_shards_open_with_webdataset_and_agree(exported: tuple[Path, dict]) -> None:
     root, cols = exported
     assert cols["shard_paths"] == [str(root / "shards" / "strecha_fountain_p11-000000.tar")]
-    sc = read_scene(root / "strecha_fountain_p11")
+    file_ks = np.load(root / "scenes" / "strecha_fountain_p11" / "intrinsics.npy")
+    sc = read_scene(root / "scenes" / "strecha_fountain_p11")
     ds = wds.WebDataset(cols["shard_paths"], shardshuffle=False).decode(_exr, "rgb8")
     samples = list(ds)
     assert [s["__key__"] for s in samples] == [f"strecha_fountain_p11/{i:05d}" for i in range(5)]
@@ -184,22 +187,22 @@ def test_shards_open_with_webdataset_and_agree(exported: tuple[Path, dict]) -> N
         assert np.array_equal(s["mask.png"][..., 0] > 127, sc.masks[i])
         meta = s["json"]
         assert meta["index"] == i and meta["source"] == KEEP[i] and meta["ranking"] == sc.ranking[i].tolist()
-        assert np.array_equal(np.array(meta["K"]), sc.intrinsics[i])
+        assert meta["pixel_center_offset"] == 0.5 and np.array_equal(np.array(meta["K"]), file_ks[i])
         assert np.array_equal(np.array(meta["cam_from_world"]), sc.cam_from_worlds[i])
 
 
 def test_colmap_model_is_undistorted_pinhole(exported: tuple[Path, dict]) -> None:
     root, _ = exported
-    sc = read_scene(root / "strecha_fountain_p11", load_images=False)
-    rec = pycolmap.Reconstruction(str(root / "strecha_fountain_p11" / "sparse"))
+    sc = read_scene(root / "scenes" / "strecha_fountain_p11", load_images=False)
+    rec = pycolmap.Reconstruction(str(root / "scenes" / "strecha_fountain_p11" / "sparse"))
     assert rec.num_cameras() == 1 and rec.num_reg_images() == 5 and rec.num_points3D() > 50
     cam = rec.cameras[1]
     k = sc.intrinsics[0]
     assert cam.model.name == "PINHOLE" and (cam.width, cam.height) == (96, 72)
-    assert np.allclose(cam.params, [k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5], atol=0, rtol=1e-15)
+    assert np.allclose(cam.params, [k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5], atol=F32_ATOL, rtol=0)
     for i, im in enumerate(sorted(rec.images.values(), key=lambda im: im.name)):
         assert im.name == sc.image_names[i]
-        assert np.allclose(im.cam_from_world().matrix(), sc.cam_from_worlds[i], atol=1e-12)
+        assert np.allclose(im.cam_from_world().matrix(), sc.cam_from_worlds[i], atol=F32_ATOL)
     # distorted observations, undistorted on export, reproject exactly under the PINHOLE cameras
     assert rec.compute_mean_reprojection_error() < 1e-4
     # ranking: row i starts with i and follows the covisibility counts of the exported model
@@ -232,7 +235,8 @@ def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
     b = export_clip(tmp_path, up_sfm, "y/walk.mp4", out, write_shards=False).columns
     assert a["scene_name"] == "walk" and b["scene_name"].startswith("walk-") and len(b["scene_name"]) == 13
     assert not b["has_depth"] and not b["has_masks"] and b["shard_paths"] == []
-    assert not (out / b["scene_name"] / "depths").exists() and (out / b["scene_name"] / "sparse").is_dir()
+    assert not (out / "scenes" / b["scene_name"] / "depths").exists()
+    assert (out / "scenes" / b["scene_name"] / "sparse").is_dir()
     again = export_clip(tmp_path, up_full, "x/walk.mp4", out).columns  # a rerun keeps its name, replaces files
     assert again["scene_name"] == "walk"
     assert (out / "sequence_list.txt").read_text().split() == sorted(["walk", b["scene_name"]])
@@ -247,7 +251,7 @@ def test_shard_rollover_and_stale_shards(tmp_path: Path) -> None:
     keys = [s["__key__"] for s in wds.WebDataset(many["shard_paths"], shardshuffle=False)]
     assert keys == [f"s/{i:05d}" for i in range(5)]
     sample = next(iter(wds.WebDataset(many["shard_paths"][:1], shardshuffle=False).decode()))
-    depth0 = read_scene(out / "s").depths[0]
+    depth0 = read_scene(out / "scenes" / "s").depths[0]
     assert sample["depth.npy"].dtype == np.float32 and np.array_equal(sample["depth.npy"], depth0)
     one = export_clip(tmp_path, up, "videos/s.mp4", out).columns
     assert len(one["shard_paths"]) == 1 and sorted(p.name for p in (out / "shards").iterdir()) == ["s-000000.tar"]
@@ -258,7 +262,7 @@ def test_jpg_export_reads_back_through_the_trainer(tmp_path: Path) -> None:
 
     up = build_upstream(tmp_path / "up")
     cols = export_clip(tmp_path, up, "videos/j.mp4", tmp_path / "out", image_format="jpg").columns
-    assert sorted(p.name for p in (tmp_path / "out" / "j" / "images").iterdir())[0] == "00000.jpg"
+    assert sorted(p.name for p in (tmp_path / "out" / "scenes" / "j" / "images").iterdir())[0] == "00000.jpg"
     keys = set(next(iter(wds.WebDataset(cols["shard_paths"], shardshuffle=False))))
     assert {"jpg", "depth.exr", "mask.png", "json"} <= keys and "png" not in keys
     a, b = SceneSource(tmp_path / "out", "layout").load("j"), SceneSource(tmp_path / "out", "shards").load("j")
@@ -331,13 +335,13 @@ def test_whole_pipeline_exports_and_reruns_nothing(tmp_path: Path) -> None:
 
     first = run()
     assert first["stages"]["export"] == {"ok": 1}, first
-    assert json.loads((out / "orbit_scene" / "export.json").read_text())["geometry_stage"] == "sfm"
-    sc = read_scene(out / "orbit_scene")
+    assert json.loads((out / "scenes" / "orbit_scene" / "export.json").read_text())["geometry_stage"] == "sfm"
+    sc = read_scene(out / "scenes" / "orbit_scene")
     assert len(sc) == 16 and sc.ranking.shape == (16, 16) and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
-    rec = pycolmap.Reconstruction(str(out / "orbit_scene" / "sparse"))
+    rec = pycolmap.Reconstruction(str(out / "scenes" / "orbit_scene" / "sparse"))
     assert rec.num_reg_images() == 16 and rec.cameras[1].model.name == "PINHOLE"
     assert rec.compute_mean_reprojection_error() < 1.0
-    assert np.allclose(rec.cameras[1].params[2:], sc.intrinsics[0, :2, 2] + 0.5, atol=1e-12)
+    assert np.allclose(rec.cameras[1].params[2:], sc.intrinsics[0, :2, 2] + 0.5, atol=1e-4)  # float32 file
     assert run()["tasks_run"] == 0
 
     # settings under which sfm rejects the clip: its exported scene and shards are withdrawn
@@ -349,12 +353,12 @@ def test_whole_pipeline_exports_and_reruns_nothing(tmp_path: Path) -> None:
         Driver(strict, select(",".join(needed), strict), tmp_path / "w", ex, progress=False).run(parse_list(folder))
     finally:
         ex.close()
-    assert not (out / "orbit_scene").exists() and (out / "sequence_list.txt").read_text() == ""
+    assert not (out / "scenes" / "orbit_scene").exists() and (out / "sequence_list.txt").read_text() == ""
     assert not list((out / "shards").glob("orbit_scene-*.tar"))
     # back to the first settings: sfm's rows are current again, export's scene is gone, so export reruns alone
     back = run()
     assert back["tasks_run"] == 1 and back["stages"]["export"] == {"ok": 1}, back
-    assert len(read_scene(out / "orbit_scene")) == 16 and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
+    assert len(read_scene(out / "scenes" / "orbit_scene")) == 16 and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
 
 
 def test_cli_export_dir_becomes_the_stage_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_export import KEEP, build_upstream, export_clip, gt_clip
+from reprojection_helpers import reprojection_errors_px
+from test_export import F32_ATOL, KEEP, build_upstream, export_clip, gt_clip
 
 from annotate.trainer.data import (
     LayoutSource,
@@ -54,8 +55,9 @@ def test_layout_and_shards_yield_identical_scenes(root: Path) -> None:
     assert orbit["images"].shape == (5, 72, 96, 3) and orbit["images"].dtype == np.uint8
     assert orbit["depths"].shape == (5, 72, 96) and orbit["depths"].dtype == np.float32
     assert orbit["masks"].dtype == bool and np.array_equal(orbit["masks"], clip.valid_masks[KEEP])
-    assert np.array_equal(orbit["cam_from_worlds"], clip.cam_from_worlds[KEEP])
-    assert np.array_equal(orbit["intrinsics"], clip.intrinsics[KEEP]) and orbit["ranking"].shape == (5, 5)
+    assert np.allclose(orbit["cam_from_worlds"], clip.cam_from_worlds[KEEP], rtol=0, atol=F32_ATOL)
+    assert np.allclose(orbit["intrinsics"], clip.intrinsics[KEEP], rtol=0, atol=F32_ATOL)
+    assert orbit["ranking"].shape == (5, 5)
     forward = shards.load("forward")
     assert forward["depths"] is None and forward["masks"] is None and forward["sources"] == KEEP
 

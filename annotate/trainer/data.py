@@ -8,11 +8,13 @@ Both formats yield the same scene dicts (numpy arrays; N frames of one scene)::
     depths           (N, H, W) float32 z-depth, 0 = invalid; None when the scene has no depth
     masks            (N, H, W) bool, True = valid; None when the scene has no masks
     cam_from_worlds  (N, 3, 4) float64, camera-from-world [R | t], OpenCV axes
-    intrinsics       (N, 3, 3) float64, pixels, pixel centres at integer coordinates
+    intrinsics       (N, 3, 3) float64, pixels, pixel centres at integer coordinates (the files' +0.5
+                     convention converted to ours, see stages.common.layout)
     sources          list, per frame the source file name or source frame index
     ranking          (N, N) int32 covisibility ranking, or None
 
-The layout is read through the export root's ``sequence_list.txt`` (the allowlist); shards are
+The layout is read through the export root's ``sequence_list.txt`` (the allowlist), its scenes from
+``<root>/scenes/`` (or from the root itself in a root written before ``scenes/`` existed); shards are
 ``<root>/shards/<scene>-NNNNNN.tar``, restricted to the same allowlist when the root has one.
 ``SceneSource(root).scenes()`` picks whichever format is there (the layout first).
 """
@@ -32,7 +34,8 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from stages.common.layout import SEQUENCE_LIST_FILE, read_scene
+from stages.common.layout import PIXEL_CENTER_KEY, SEQUENCE_LIST_FILE, read_scene, shift_principal_point
+from stages.export.layout_export import SCENE_DIR
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +55,12 @@ def read_sequence_list(root: str | Path) -> list[str] | None:
     return [line.strip() for line in path.read_text().splitlines() if line.strip() and not line.startswith("#")]
 
 
+def scene_dir_of(root: str | Path) -> Path:
+    """The directory holding an export root's scenes: ``<root>/scenes``, or ``root`` for an older root."""
+    root = Path(root)
+    return root / SCENE_DIR if (root / SCENE_DIR).is_dir() else root
+
+
 def _stack(arrays: Sequence[np.ndarray]) -> np.ndarray | list[np.ndarray]:
     return np.stack(arrays) if len({a.shape for a in arrays}) == 1 else list(arrays)
 
@@ -65,12 +74,13 @@ class LayoutSource:
         if names is None:
             raise TrainerDataError(f"{self.root}: no {SEQUENCE_LIST_FILE}")
         self.names = names
+        self.scene_dir = scene_dir_of(self.root)
 
     def scene_names(self) -> list[str]:
         return list(self.names)
 
     def load(self, name: str) -> SceneDict:
-        sc = read_scene(self.root / name)
+        sc = read_scene(self.scene_dir / name)
         images = sc.images if sc.images is not None else []
         return {
             "scene": name,
@@ -138,7 +148,9 @@ def _frames_to_scene(frames: list[dict[str, Any]]) -> SceneDict:
         "depths": np.stack([f["depth"] for f in frames]) if has_depth else None,
         "masks": np.stack([f["mask"] for f in frames]) if has_mask else None,
         "cam_from_worlds": np.array([m["cam_from_world"] for m in metas], dtype=np.float64),
-        "intrinsics": np.array([m["K"] for m in metas], dtype=np.float64),
+        "intrinsics": shift_principal_point(
+            [m["K"] for m in metas], -np.array([m.get(PIXEL_CENTER_KEY, 0.0) for m in metas])
+        ),
         "sources": [m["source"] for m in metas],
         "ranking": np.array(rows, dtype=np.int32) if all(r is not None for r in rows) else None,
     }

@@ -1,5 +1,13 @@
 """The vggt-omega unified scene layout: read and write one scene directory.
 
+Pixel centres: in every file, ``intrinsics.npy`` follows vggt-omega (and COLMAP, nerfstudio): the centre
+of pixel (col, row) is at (col + 0.5, row + 0.5), so a centred 320-wide camera has cx = 160. In memory
+(:class:`Scene` and all our geometry code) the centre of pixel (col, row) is at (col, row), cx = 159.5.
+:func:`write_scene` adds 0.5 to cx and cy, :func:`read_scene` subtracts it. ``meta.json`` records the
+file's convention (``pixel_center_offset``: 0.5); a ``meta.json`` without that key was written by an
+older annotate with integer centres (offset 0) and is read as such; a scene without ``meta.json`` comes
+from another producer of the vggt-omega layout and has offset 0.5.
+
 A scene directory holds, for N frames of one clip::
 
     images/00000.png ...        RGB frames (8-bit PNG), undistorted pinhole
@@ -7,11 +15,12 @@ A scene directory holds, for N frames of one clip::
     masks/00000.png ...         uint8 valid-pixel mask, 0 = invalid, 255 = valid (optional)
     dynamic_masks/00000.png ... uint8, 255 = pixel on a moving object (optional; synthetic GT)
     image_names.json            ["00000.png", ...], the order of every per-frame array
-    cam_from_worlds.npy         (N, 3, 4) float64, camera-from-world [R | t], OpenCV axes
-                                (x right, y down, z forward)
-    intrinsics.npy              (N, 3, 3) float64, pixels, pixel centres at integer coordinates
+    cam_from_worlds.npy         (N, 3, 4) float64 (float32 in exports), camera-from-world [R | t],
+                                OpenCV axes (x right, y down, z forward)
+    intrinsics.npy              (N, 3, 3) float64 (float32 in exports), pixels, pixel centres at +0.5
     ranking.npy                 optional (N, N) covisibility ranking
     sources.json                optional: per frame the source file name or source frame index
+    meta.json                   provenance and ``pixel_center_offset``
 
 Depth and translations share one scale. The export root also holds a ``sequence_list_file``
 (one scene directory name per line) that the trainer uses as its allowlist.
@@ -34,6 +43,29 @@ from stages.common.exr import read_depth_exr, write_depth_exr
 from stages.common.threads import thread_map
 
 SEQUENCE_LIST_FILE = "sequence_list.txt"
+META_FILE = "meta.json"
+#: ``meta.json`` key: where a file's intrinsics put the centre of pixel (0, 0), in pixels (0.5 or 0).
+PIXEL_CENTER_KEY = "pixel_center_offset"
+#: The offset every scene is written with: vggt-omega's loader, COLMAP and nerfstudio use it.
+FILE_PIXEL_CENTER = 0.5
+
+
+def shift_principal_point(intrinsics: np.ndarray, offset: float | np.ndarray) -> np.ndarray:
+    """(..., 3, 3) pinhole K (bottom row [0, 0, 1]) with ``offset`` pixels (a scalar, or one per leading
+    index) added to cx and cy, float64:
+    ``offset`` +0.5 turns our in-memory convention into the files' one, -0.5 the reverse."""
+    k = np.array(intrinsics, dtype=np.float64)
+    k[..., 0, 2] += offset
+    k[..., 1, 2] += offset
+    return k
+
+
+def file_pixel_center(meta: dict | None) -> float:
+    """The pixel-centre offset of a scene's ``intrinsics.npy`` given its parsed ``meta.json`` (None when
+    the scene has none); see the module docstring."""
+    if meta is None:
+        return FILE_PIXEL_CENTER
+    return float(meta.get(PIXEL_CENTER_KEY, 0.0))
 
 
 class LayoutError(ValueError):
@@ -127,9 +159,13 @@ def _write_mask_dir(d: Path, names: Sequence[str], masks: np.ndarray, threads: i
     thread_map(one, range(len(names)), threads)
 
 
-def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
+def write_scene(
+    target: str | Path, scene: Scene, threads: int = 2, camera_dtype: type[np.floating] = np.float64
+) -> Path:
     """Write ``scene`` to ``target`` atomically (a temp dir renamed into place); per-frame files are encoded
-    on ``threads`` threads (OpenCV's codecs release the GIL)."""
+    on ``threads`` threads (OpenCV's codecs release the GIL). ``cam_from_worlds.npy`` and ``intrinsics.npy``
+    are stored as ``camera_dtype`` (float64 between stages; exports use float32 as upstream prefers), the
+    intrinsics with pixel centres at +0.5."""
     scene.validate()
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -160,14 +196,14 @@ def write_scene(target: str | Path, scene: Scene, threads: int = 2) -> Path:
         if scene.dynamic_masks is not None:
             _write_mask_dir(tmp / "dynamic_masks", names, scene.dynamic_masks, threads)
         (tmp / "image_names.json").write_text(json.dumps(names))
-        np.save(tmp / "cam_from_worlds.npy", np.asarray(scene.cam_from_worlds, dtype=np.float64))
-        np.save(tmp / "intrinsics.npy", np.asarray(scene.intrinsics, dtype=np.float64))
+        np.save(tmp / "cam_from_worlds.npy", np.asarray(scene.cam_from_worlds, dtype=camera_dtype))
+        np.save(tmp / "intrinsics.npy", shift_principal_point(scene.intrinsics, FILE_PIXEL_CENTER).astype(camera_dtype))
         if scene.ranking is not None:
             np.save(tmp / "ranking.npy", np.asarray(scene.ranking))
         if scene.sources is not None:
             (tmp / "sources.json").write_text(json.dumps(list(scene.sources)))
-        if scene.extra:
-            (tmp / "meta.json").write_text(json.dumps(scene.extra, indent=1, sort_keys=True))
+        meta = {**scene.extra, PIXEL_CENTER_KEY: FILE_PIXEL_CENTER}
+        (tmp / META_FILE).write_text(json.dumps(meta, indent=1, sort_keys=True))
         commit_dir(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -188,7 +224,8 @@ def _read_mask_dir(d: Path, names: Sequence[str]) -> np.ndarray | None:
 
 
 def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool = True) -> Scene:
-    """Read a scene directory written by :func:`write_scene` (or by any producer of the layout)."""
+    """Read a scene directory written by :func:`write_scene` (or by any producer of the layout). Cameras
+    come back as float64, intrinsics in the in-memory convention (pixel centres at integers)."""
     root = Path(root)
     try:
         names = json.loads((root / "image_names.json").read_text())
@@ -213,10 +250,12 @@ def read_scene(root: str | Path, *, load_images: bool = True, load_depths: bool 
         sizes = None
     sources = json.loads((root / "sources.json").read_text()) if (root / "sources.json").exists() else None
     ranking = np.load(root / "ranking.npy") if (root / "ranking.npy").exists() else None
-    extra = json.loads((root / "meta.json").read_text()) if (root / "meta.json").exists() else {}
+    meta = json.loads((root / META_FILE).read_text()) if (root / META_FILE).exists() else None
+    intrinsics = shift_principal_point(intrinsics, -file_pixel_center(meta))
+    extra = {k: v for k, v in (meta or {}).items() if k != PIXEL_CENTER_KEY}
     scene = Scene(
         image_names=list(names),
-        cam_from_worlds=cam_from_worlds,
+        cam_from_worlds=np.asarray(cam_from_worlds, dtype=np.float64),
         intrinsics=intrinsics,
         images=images,
         depths=depths,

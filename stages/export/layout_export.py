@@ -1,5 +1,11 @@
 """The export root: scene names, the completion marker, atomic commits and the sequence list.
 
+Layout of a root: ``scenes/<scene>/`` (the vggt-omega scene root: scenes only, nothing else),
+``shards/``, ``sequence_list.txt`` and the root's other files beside them, and hidden bookkeeping
+(``.claims/``, ``.export.lock``, staging and replaced directories). A root written before ``scenes/``
+existed holds its scenes directly under the root ("legacy" scenes); they are still listed and withdrawn,
+and a clip's legacy scene is removed when the clip is exported into ``scenes/``.
+
 The export root is shared by every clip of a run, and export tasks may run in parallel worker
 processes (or on several Ray nodes sharing a file system). Everything that touches the root's shared
 state (claiming a scene name, renaming a finished scene into place, rewriting the sequence list) runs
@@ -24,13 +30,14 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from stages.common.layout import SEQUENCE_LIST_FILE, commit_dir, write_sequence_list
+from stages.common.layout import SEQUENCE_LIST_FILE, write_sequence_list
 
 log = logging.getLogger(__name__)
 
 MARKER_FILE = "export.json"
 LOCK_FILE = ".export.lock"
 SHARD_DIR = "shards"
+SCENE_DIR = "scenes"
 
 #: Folder names too generic to name a scene; the parent folder's name is used instead.
 GENERIC_FOLDER_NAMES = frozenset(
@@ -43,12 +50,22 @@ GENERIC_FOLDER_NAMES = frozenset(
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 #: Names of entries of the export root itself, never used for a scene.
-RESERVED_NAMES = frozenset({SHARD_DIR, SEQUENCE_LIST_FILE, ".claims"})
+RESERVED_NAMES = frozenset({SHARD_DIR, SCENE_DIR, SEQUENCE_LIST_FILE, ".claims"})
 CLAIM_DIR = ".claims"
 
 
 class ExportLayoutError(RuntimeError):
     """The export root cannot be written (name clash that cannot be resolved, bad marker)."""
+
+
+def scene_root(root: Path) -> Path:
+    """The directory of an export root that holds its scenes (the path to give vggt-omega's loader)."""
+    return root / SCENE_DIR
+
+
+def scene_path(root: Path, name: str) -> Path:
+    """Where scene ``name`` of an export root is written."""
+    return scene_root(root) / name
 
 
 def base_scene_name(source: str | Path) -> str:
@@ -102,8 +119,11 @@ def claim_scene_name(root: Path, base: str, clip_id: str) -> str:
             if claim.read_text().strip() == clip_id:
                 return name
             continue
-        marker = read_marker(root / name)
-        if (root / name).exists() and (marker is None or marker.get("clip_id") != clip_id):
+        taken = False
+        for d in (scene_path(root, name), root / name):
+            marker = read_marker(d)
+            taken |= d.exists() and (marker is None or marker.get("clip_id") != clip_id)
+        if taken:
             continue  # a directory nobody claimed (written by hand, or by an older tool): leave it alone
         claim.write_text(clip_id + "\n")
         return name
@@ -118,10 +138,23 @@ def staging_dir(root: Path) -> Path:
     return d
 
 
-def commit_scene(staged: Path, target: Path) -> None:
-    """Rename a fully written scene directory into place, replacing an older export of the same clip.
-    Call under :func:`export_lock`; readers see either the old or the new directory, never a mix."""
-    commit_dir(staged, target)
+def commit_scene(staged: Path, root: Path, name: str) -> Path:
+    """Rename a fully written scene directory into place as ``scenes/<name>``, replacing an older export
+    of the same clip (moved aside to a hidden directory of the root first, so the scene root never holds
+    anything but scenes), and remove the clip's legacy scene ``<root>/<name>``. Call under
+    :func:`export_lock`; readers see either the old or the new directory, never a mix. Returns the target."""
+    target = scene_path(root, name)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    old = root / f".trash-{name}-{uuid.uuid4().hex[:8]}"
+    if target.exists():
+        os.replace(target, old)
+    os.replace(staged, target)
+    shutil.rmtree(old, ignore_errors=True)
+    clip_id = (read_marker(target) or {}).get("clip_id")
+    legacy = read_marker(root / name)
+    if name not in RESERVED_NAMES and legacy is not None and legacy.get("clip_id") == clip_id:
+        shutil.rmtree(root / name, ignore_errors=True)
+    return target
 
 
 def withdraw_scenes(root: Path, clip_ids: set[str]) -> list[str]:
@@ -129,12 +162,14 @@ def withdraw_scenes(root: Path, clip_ids: set[str]) -> list[str]:
     the sequence list; the clips keep their name claims. Call under :func:`export_lock`. Returns the
     names removed. Each scene is first renamed out of the listing, so a reader never sees half of one."""
     removed = []
-    for name in complete_scenes(root):
-        marker = read_marker(root / name) or {}
+    dirs = [scene_path(root, n) for n in complete_scenes(root)] + [root / n for n in legacy_scenes(root)]
+    for d in dirs:
+        name = d.name
+        marker = read_marker(d) or {}
         if marker.get("clip_id") not in clip_ids:
             continue
         trash = root / f".{name}.old-{uuid.uuid4().hex[:8]}"
-        os.replace(root / name, trash)
+        os.replace(d, trash)
         for rel in marker.get("shards", []):
             (root / rel).unlink(missing_ok=True)
         shutil.rmtree(trash, ignore_errors=True)
@@ -162,19 +197,34 @@ def sweep_stale(root: Path, max_age_s: float = 86400.0) -> int:
     return n
 
 
-def complete_scenes(root: Path) -> list[str]:
-    """Names of the complete scene directories under ``root`` (those with a marker), sorted."""
-    if not root.is_dir():
+def _marked_dirs(d: Path) -> list[str]:
+    if not d.is_dir():
         return []
     return sorted(
-        p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith(".") and read_marker(p) is not None
+        p.name for p in d.iterdir() if p.is_dir() and not p.name.startswith(".") and read_marker(p) is not None
     )
+
+
+def complete_scenes(root: Path) -> list[str]:
+    """Names of the complete scene directories under ``<root>/scenes`` (those with a marker), sorted."""
+    return _marked_dirs(scene_root(root))
+
+
+def legacy_scenes(root: Path) -> list[str]:
+    """Names of the complete scenes directly under ``root`` (a root written before ``scenes/``), sorted."""
+    return [n for n in _marked_dirs(root) if n not in RESERVED_NAMES]
+
+
+def listed_scenes(root: Path) -> list[str]:
+    """The scenes a root's sequence list names: those under ``scenes/``, and the legacy scenes of clips
+    not yet exported again when the root has no ``scenes/`` directory at all."""
+    return complete_scenes(root) if scene_root(root).is_dir() else legacy_scenes(root)
 
 
 def rebuild_sequence_list(root: Path) -> Path:
     """Rewrite ``<root>/sequence_list.txt`` from the complete scenes present, atomically. Call under
     :func:`export_lock` (the temp file name is shared)."""
-    names = complete_scenes(root)
+    names = listed_scenes(root)
     path = write_sequence_list(root, names)
     log.debug("%s: %d scene(s) in %s", root, len(names), SEQUENCE_LIST_FILE)
     return path

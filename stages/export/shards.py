@@ -10,9 +10,10 @@ scene only. Keys of a sample (the bytes are those of the layout's files, so both
 - ``depth.exr`` (float32 z-depth, one channel ``Y``) or ``depth.npy`` (float32 (H, W)); 0 = invalid;
   absent when the scene has no depth;
 - ``mask.png``: uint8 (H, W), 255 = valid, 0 = invalid; absent when the scene has no masks;
-- ``json``: ``{"scene", "index", "name", "source", "width", "height", "K": 3x3 pixels (pixel centres at
-  integer coordinates), "cam_from_world": 3x4 OpenCV camera-from-world, "n_frames", "ranking": row i
-  of ranking.npy or null}``; floats are written with full (repr) precision, so they read back bit-exactly.
+- ``json``: ``{"scene", "index", "name", "source", "n_frames", "K": 3x3 pixels, "pixel_center_offset":
+  0.5 (K puts pixel centres at +0.5, as intrinsics.npy does), "cam_from_world": 3x4 OpenCV
+  camera-from-world, "ranking": row i of ranking.npy or null}``; K and cam_from_world are the values of
+  the scene's ``.npy`` files, written with full (repr) precision, so they read back bit-exactly.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Literal
 import numpy as np
 
 from stages.common.exr import read_depth_exr
-from stages.common.layout import Scene
+from stages.common.layout import FILE_PIXEL_CENTER, PIXEL_CENTER_KEY, Scene
 
 log = logging.getLogger(__name__)
 
@@ -39,17 +40,18 @@ def shard_regex(scene: str) -> re.Pattern[str]:
     return re.compile(re.escape(scene) + r"-\d{6}\.tar")
 
 
-def frame_meta(scene: Scene, scene_name: str, i: int) -> dict:
-    """The ``json`` member of frame ``i`` (see the module docstring)."""
-    k = np.asarray(scene.intrinsics[i], dtype=np.float64)
+def frame_meta(scene: Scene, scene_name: str, i: int, file_k: np.ndarray, file_cam: np.ndarray) -> dict:
+    """The ``json`` member of frame ``i`` (see the module docstring); ``file_k`` (3, 3) and ``file_cam``
+    (3, 4) are row ``i`` of the scene's ``intrinsics.npy`` and ``cam_from_worlds.npy``."""
     return {
         "scene": scene_name,
         "index": i,
         "name": scene.image_names[i],
         "source": None if scene.sources is None else scene.sources[i],
         "n_frames": len(scene),
-        "K": k.tolist(),
-        "cam_from_world": np.asarray(scene.cam_from_worlds[i], dtype=np.float64).tolist(),
+        "K": np.asarray(file_k, dtype=np.float64).tolist(),
+        PIXEL_CENTER_KEY: FILE_PIXEL_CENTER,
+        "cam_from_world": np.asarray(file_cam, dtype=np.float64).tolist(),
         "ranking": None if scene.ranking is None else np.asarray(scene.ranking[i]).tolist(),
     }
 
@@ -72,11 +74,12 @@ def write_scene_shards(
     written: list[str] = []
     has_depth = (scene_dir / "depths").is_dir()
     has_masks = (scene_dir / "masks").is_dir()
+    file_ks, file_cams = np.load(scene_dir / "intrinsics.npy"), np.load(scene_dir / "cam_from_worlds.npy")
     # mtime 0: identical content gives identical tar bytes on every rerun.
     with wds.ShardWriter(pattern, maxsize=max_bytes, verbose=0, post=written.append, mtime=0.0) as sink:
         for i, name in enumerate(scene.image_names):
             stem, ext = Path(name).stem, Path(name).suffix.lstrip(".")
-            meta = frame_meta(scene, scene_name, i)
+            meta = frame_meta(scene, scene_name, i, file_ks[i], file_cams[i])
             image_bytes = (scene_dir / "images" / name).read_bytes()
             sample: dict[str, object] = {"__key__": f"{scene_name}/{stem}", ext: image_bytes}
             if has_depth:

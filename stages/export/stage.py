@@ -2,19 +2,25 @@
 
 For each clip it writes, under the export root (``export_dir``, default ``<workdir>/export``)::
 
-    <scene>/images/00000.png ...     undistorted RGB frames
-    <scene>/depths/00000.exr ...     float32 z-depth, 0 = invalid (when mvs ran)
-    <scene>/masks/00000.png ...      uint8, 255 = valid, 0 = invalid (when depth or masks exist)
-    <scene>/image_names.json         the frame order of every per-frame array
-    <scene>/cam_from_worlds.npy      (N, 3, 4) float64, camera-from-world, OpenCV axes
-    <scene>/intrinsics.npy           (N, 3, 3) float64, pixels, pixel centres at integer coordinates
-    <scene>/ranking.npy              (N, N) int32 covisibility ranking (see stages.export.ranking)
-    <scene>/sources.json             per frame the source file name or source frame index
-    <scene>/sparse/                  COLMAP binary model, PINHOLE cameras of the exported images
-    <scene>/meta.json                provenance (clip id, source, upstream frame names, geometry stage)
-    <scene>/export.json              completion marker (written last, inside the atomic rename)
-    shards/<scene>-000000.tar ...    WebDataset shards of the same frames (see stages.export.shards)
-    sequence_list.txt                every complete scene under the root, one per line
+    scenes/<scene>/images/00000.png ...  undistorted RGB frames
+    scenes/<scene>/depths/00000.exr ...  float32 z-depth, 0 = invalid (when mvs ran)
+    scenes/<scene>/masks/00000.png ...   uint8, 255 = valid, 0 = invalid (when depth or masks exist)
+    scenes/<scene>/image_names.json      the frame order of every per-frame array
+    scenes/<scene>/cam_from_worlds.npy   (N, 3, 4) float32, camera-from-world, OpenCV axes
+    scenes/<scene>/intrinsics.npy        (N, 3, 3) float32, pixels, pixel centres at +0.5 (vggt-omega)
+    scenes/<scene>/ranking.npy           (N, N) int32 covisibility ranking (see stages.export.ranking)
+    scenes/<scene>/sources.json          per frame the source file name or source frame index
+    scenes/<scene>/transforms.json       nerfstudio cameras (see stages.export.nerfstudio)
+    scenes/<scene>/curation.json         the scene's vggt-omega curation record (stages.export.curation)
+    scenes/<scene>/sparse/               COLMAP binary model, PINHOLE cameras of the exported images
+    scenes/<scene>/meta.json             provenance (clip id, source, upstream frame names, geometry stage)
+    scenes/<scene>/export.json           completion marker (written last, inside the atomic rename)
+    shards/<scene>-000000.tar ...        WebDataset shards of the same frames (see stages.export.shards)
+    sequence_list.txt                    every complete scene under scenes/, one per line
+    metrics.jsonl                        vggt-omega curation records of the listed scenes
+    vggt_omega_dataset.yaml              a dataset entry for vggt-omega's training config
+
+``scenes/`` holds scenes only, so vggt-omega's loader and curation can be pointed at it directly.
 
 Depth and translations share one scale (the upstream scene's). The scene is built in a hidden
 staging directory on the same file system and renamed into place under the export root's lock, which
@@ -33,12 +39,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import route_colmap_logs
-from stages.common.layout import write_scene
+from stages.common.layout import SEQUENCE_LIST_FILE, write_scene
 from stages.export.assemble import Assembled, assemble
 from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
+from stages.export.curation import FeatureConfig, rebuild_metrics, scene_record
 from stages.export.layout_export import (
     MARKER_FILE,
     SHARD_DIR,
@@ -46,14 +55,18 @@ from stages.export.layout_export import (
     claim_scene_name,
     commit_scene,
     export_lock,
+    listed_scenes,
     read_marker,
     rebuild_sequence_list,
+    scene_root,
     staging_dir,
     sweep_stale,
     withdraw_scenes,
 )
+from stages.export.nerfstudio import write_transforms
 from stages.export.ranking import covisibility, covisibility_ranking
 from stages.export.shards import shard_regex, write_scene_shards
+from stages.export.upstream_config import write_dataset_entry
 from stages.registry import register
 
 log = logging.getLogger(__name__)
@@ -71,16 +84,25 @@ class Config(StageConfig):
     write_sparse: bool = True  #: write <scene>/sparse/ (COLMAP) when the sfm stage left a model
     write_ranking: bool = True  #: write <scene>/ranking.npy from covisibility of the sparse points
     min_frames: int = 1  #: fewer exported frames than this rejects the clip
+    write_transforms: bool = True  #: write <scene>/transforms.json for nerfstudio
+    write_curation: bool = True  #: compute vggt-omega's 38 curation features into <export_dir>/metrics.jsonl
+    curation_seed: int = 42  #: seed of the curation features' depth sampling (upstream's default)
+    curation_max_points: int = 100_000  #: depth samples per scene for the curation features (upstream's default)
 
     def __post_init__(self) -> None:
         if self.shard_max_mb <= 0 or self.min_frames < 1:
             raise ValueError("export.shard_max_mb must be positive and export.min_frames >= 1")
+        if self.curation_max_points < 100:
+            raise ValueError("export.curation_max_points must be at least 100 (upstream's minimum)")
+
+    def feature_config(self) -> FeatureConfig:
+        return FeatureConfig(seed=self.curation_seed, max_points=self.curation_max_points)
 
 
 @register
 class ExportStage(Stage):
     name = "export"
-    version = 1
+    version = 2
     requires = ("sfm",)
     optional = ("mvs", "consistency", "quality", "masks")
     Config = Config
@@ -128,6 +150,8 @@ class ExportStage(Stage):
             return
         with export_lock(root):
             removed = withdraw_scenes(root, stale)
+            if removed:
+                self._refresh_root(root)
         for name in removed:
             log.info("withdrew exported scene %s: its clip is not accepted under the current settings", name)
 
@@ -155,12 +179,17 @@ class ExportStage(Stage):
             "masks_from": got.masks_from,
             "sparse_points": None if sparse_info is None else sparse_info.n_points,
             "sparse_reprojection_px": None if sparse_info is None else sparse_info.mean_reprojection_px,
-            "conventions": "cam_from_worlds: OpenCV camera-from-world; intrinsics: pixels, pixel centres at "
-            "integer coordinates; depth: z-depth in the scale of the translations, 0 = invalid",
+            "conventions": "cam_from_worlds: OpenCV camera-from-world; intrinsics.npy: pixels, pixel centres at "
+            "+0.5; depth: z-depth in the scale of the translations, 0 = invalid",
         }
-        scene_dir = write_scene(staged / "scene", scene)
+        scene_dir = write_scene(staged / "scene", scene, camera_dtype=np.float32)
         if rec is not None and cfg.write_sparse:
             write_sparse(rec, scene_dir / "sparse")
+        if cfg.write_transforms:
+            write_transforms(scene_dir, scene.image_names, sizes)
+        if cfg.write_curation:
+            status = scene_record(scene_dir, name, cfg.feature_config())["status"]
+            log.debug("%s: curation record %s", name, status)
         staged_shards: list[Path] = []
         if cfg.write_shards:
             staged_shards = write_scene_shards(
@@ -186,16 +215,16 @@ class ExportStage(Stage):
         }
         (scene_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
         with export_lock(root):
-            commit_scene(scene_dir, root / name)
+            target = commit_scene(scene_dir, root, name)
             _commit_shards(shard_dir, name, staged_shards)
-            rebuild_sequence_list(root)
+            self._refresh_root(root)
             sweep_stale(root)
         (ctx.artifact_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
-        log.info("exported %s: %d frames -> %s (%d shard(s))", name, len(scene), root / name, len(final_shards))
+        log.info("exported %s: %d frames -> %s (%d shard(s))", name, len(scene), target, len(final_shards))
         return StageResult(
             columns={
                 "scene_name": name,
-                "export_path": str(root / name),
+                "export_path": str(target),
                 "shard_paths": [str(p) for p in final_shards],
                 "frames_written": len(scene),
                 "has_depth": marker["has_depth"],
@@ -204,6 +233,15 @@ class ExportStage(Stage):
                 "geometry_stage": got.geometry_stage,
             }
         )
+
+    def _refresh_root(self, root: Path) -> None:
+        """Rewrite the root's sequence list, metrics.jsonl and dataset entry. Call under the export lock."""
+        rebuild_sequence_list(root)
+        if not scene_root(root).is_dir():
+            return  # a root written before scenes/ existed: its legacy files stay as they were
+        if self.config.write_curation:
+            rebuild_metrics(root, scene_root(root), listed_scenes(root), self.config.feature_config())
+        write_dataset_entry(root, scene_root(root), root / SEQUENCE_LIST_FILE)
 
 
 def _commit_shards(shard_dir: Path, scene_name: str, staged: list[Path]) -> None:
