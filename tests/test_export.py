@@ -17,8 +17,10 @@ import pyarrow as pa
 import pycolmap
 import pytest
 import webdataset as wds
+from reprojection_helpers import reprojection_errors_px
 
 from annotate.synth.clip import render_preset
+from classifiers.curation_features import CURATION_FEATURE_NAMES, CURATION_SCHEMA_VERSION
 from manifests.schema import validate_row
 from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, ConfigError, StageContext
@@ -128,8 +130,11 @@ def test_roundtrip_is_exact(exported: tuple[Path, dict]) -> None:
     assert pa.Table.from_pylist([row], schema=EXPORT).num_rows == 1
 
 
-def _independent_load(root: Path) -> list[dict]:
-    """A loader written from the vggt-omega layout description only (cv2 / numpy / json / OpenEXR)."""
+def _upstream_load(root: Path, center_offset: float = 0.5) -> list[dict]:
+    """A reader written from vggt-omega's documented conventions only (cv2 / numpy / json / OpenEXR): the
+    scenes of ``<root>/scenes`` listed in the sequence list, z-depth EXR with 0 = invalid, masks
+    (0 = invalid) zeroing depth, OpenCV camera-from-world, intrinsics with pixel centres at
+    (col + ``center_offset``, row + ``center_offset``)."""
     out = []
     for name in (root / "sequence_list.txt").read_text().split():
         d = root / "scenes" / name
@@ -140,28 +145,128 @@ def _independent_load(root: Path) -> list[dict]:
             with OpenEXR.File(str(d / "depths" / n.replace(".png", ".exr")), separate_channels=True) as f:
                 depths.append(next(iter(f.channels().values())).pixels)
         masks = np.stack([cv2.imread(str(d / "masks" / n), cv2.IMREAD_GRAYSCALE) for n in names]) != 0
-        out.append(dict(name=name, images=images, depths=np.stack(depths), masks=masks,
-                        cams=np.load(d / "cam_from_worlds.npy"), ks=np.load(d / "intrinsics.npy")))  # fmt: skip
+        out.append(dict(name=name, images=images, depths=np.where(masks, np.stack(depths), 0), masks=masks,
+                        cams=np.load(d / "cam_from_worlds.npy"), ks=np.load(d / "intrinsics.npy"),
+                        center=center_offset))  # fmt: skip
     return out
 
 
-def test_independent_reader_loads_the_layout(exported: tuple[Path, dict]) -> None:
+PAIRS = [(0, 1), (0, 2), (1, 3), (2, 4)]
+MAX_MEDIAN_PX = 0.01  # acceptance bound on the GT round trip; float32 cameras alone give ~1e-5 px
+MIN_WRONG_PX = 0.05  # half a pixel off moves the round trip by 0.09-0.47 px on these pairs
+
+
+def _median_px(sc: dict) -> list[float]:
+    out = []
+    for i, j in PAIRS:
+        err = reprojection_errors_px(
+            sc["depths"][i], sc["ks"][i], sc["cams"][i], sc["depths"][j], sc["ks"][j], sc["cams"][j], sc["center"]
+        )
+        assert len(err) > 100
+        out.append(float(np.median(err)))
+    return out
+
+
+def test_upstream_reader_reprojects_gt_depth(exported: tuple[Path, dict]) -> None:
     root, _ = exported
     clip = gt_clip()
-    (sc,) = _independent_load(root)
+    (sc,) = _upstream_load(root)
     assert sc["images"].shape == (5, 72, 96, 3) and np.array_equal(sc["images"], clip.images[KEEP])
-    assert sc["depths"].dtype == np.float32 and sc["cams"].shape == (5, 3, 4) and sc["ks"].shape == (5, 3, 3)
+    assert sc["cams"].dtype == np.float32 and sc["ks"].dtype == np.float32
+    assert sc["cams"].shape == (5, 3, 4) and sc["ks"].shape == (5, 3, 3)
+    assert np.all(sc["ks"][:, 0, 2] == 48.0) and np.all(sc["ks"][:, 1, 2] == 36.0)  # a centred 96x72 camera
     valid = clip.valid_masks[KEEP]
     assert np.array_equal(sc["masks"], valid) and np.all(sc["depths"][~valid] == 0)
     assert np.array_equal(sc["depths"][valid], clip.depths[KEEP][valid])
-    # labels are self-consistent: frame 0's depth reprojected into frame 1 lands on frame 1's depth
-    pts = unproject_depth(sc["ks"][0], sc["cams"][0], sc["depths"][0].astype(np.float64)).reshape(-1, 3)
-    uv, z = project(sc["ks"][1], sc["cams"][1], pts[np.isfinite(pts[:, 0])])
-    px = np.round(uv).astype(int)
-    ok = (px[:, 0] >= 0) & (px[:, 0] < 96) & (px[:, 1] >= 0) & (px[:, 1] < 72) & (z > 0)
-    d1 = sc["depths"][1][px[ok, 1], px[ok, 0]]
-    rel = np.abs(z[ok][d1 > 0] - d1[d1 > 0]) / d1[d1 > 0]
-    assert np.median(rel) < 0.01  # measured 0.45 % at 96x72 (nearest pixel); inverted poses give 22 %
+    assert max(_median_px(sc)) <= MAX_MEDIAN_PX
+    (wrong,) = _upstream_load(root, center_offset=0.0)  # the same files read with integer pixel centres
+    assert min(_median_px(wrong)) >= MIN_WRONG_PX
+
+
+def test_scene_root_holds_scenes_only(exported: tuple[Path, dict]) -> None:
+    root, _ = exported
+    visible = sorted(p.name for p in root.iterdir() if not p.name.startswith("."))
+    assert visible == ["metrics.jsonl", "scenes", "sequence_list.txt", "shards", "vggt_omega_dataset.yaml"]
+    scenes = list((root / "scenes").iterdir())
+    assert [p.name for p in scenes] == ["strecha_fountain_p11"]
+    assert all((p / "image_names.json").is_file() and (p / "export.json").is_file() for p in scenes)
+    import yaml
+
+    entry = yaml.safe_load((root / "vggt_omega_dataset.yaml").read_text())["annotate"]
+    assert entry == {
+        "_target_": "data.datasets.unified.UnifiedDataset",
+        "UNIFIED_DIR": str((root / "scenes").resolve()),
+        "sequence_list_file": str((root / "sequence_list.txt").resolve()),
+        "dataset_prefix": "_annotate",
+        "mask_path": "masks",
+        "sample_by_index": False,
+        "is_synthetic": False,
+    }
+
+
+def test_nerfstudio_transforms(exported: tuple[Path, dict]) -> None:
+    """Structure of nerfstudio's documented format (per-frame fl_x, fl_y, cx, cy, w, h, file_path,
+    depth_file_path, 4x4 OpenGL camera-to-world transform_matrix) and its numbers: the nerfstudio ray
+    through a pixel centre, scaled by the pixel's z-depth, reaches the same world point as our labels."""
+    root, _ = exported
+    d = root / "scenes" / "strecha_fountain_p11"
+    meta = json.loads((d / "transforms.json").read_text())
+    sc = read_scene(d)
+    assert meta["camera_model"] == "OPENCV" and len(meta["frames"]) == 5
+    for i, fr in enumerate(meta["frames"]):
+        assert set(fr) == {"file_path", "depth_file_path", "fl_x", "fl_y", "cx", "cy", "w", "h", "transform_matrix"}
+        assert (d / fr["file_path"]).is_file() and (d / fr["depth_file_path"]).is_file()
+        assert (fr["w"], fr["h"]) == (96, 72) and (fr["cx"], fr["cy"]) == (48.0, 36.0)
+        c2w = np.array(fr["transform_matrix"])
+        assert c2w.shape == (4, 4) and np.array_equal(c2w[3], [0, 0, 0, 1])
+        cv_c2w = c2w @ np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL axes back to OpenCV
+        assert np.allclose(np.linalg.inv(cv_c2w)[:3], sc.cam_from_worlds[i], atol=1e-6)
+        rows, cols = np.nonzero(sc.depths[i] > 0)
+        z = sc.depths[i][rows, cols].astype(np.float64)
+        # nerfstudio's camera rays: pixel centre (col + 0.5, row + 0.5), y up and z backward in the camera
+        gl = np.stack([(cols + 0.5 - fr["cx"]) / fr["fl_x"], -(rows + 0.5 - fr["cy"]) / fr["fl_y"], -np.ones(len(z))])
+        world = (c2w[:3, :3] @ (gl * z) + c2w[:3, 3:]).T
+        ours = unproject_depth(sc.intrinsics[i], sc.cam_from_worlds[i], sc.depths[i].astype(np.float64))[rows, cols]
+        assert np.abs(world - ours).max() < 1e-4  # float32 cameras at ~5 m
+
+
+def _check_metrics_file(path: Path) -> dict[str, dict]:
+    """Validate ``metrics.jsonl`` against upstream's curation schema; returns records by sequence."""
+    records: dict[str, dict] = {}
+    configs = set()
+    for line in path.read_text().splitlines():
+        rec = json.loads(line)
+        assert rec["schema_version"] == CURATION_SCHEMA_VERSION == 1
+        assert set(rec["feature_config"]) == {"seed", "max_points", "mask_path"}
+        configs.add(json.dumps(rec["feature_config"], sort_keys=True))
+        seq = rec["sequence"]
+        assert isinstance(seq, str) and seq and "/" not in seq and seq not in records
+        if rec["status"] == "ok":
+            assert set(rec) == {"schema_version", "sequence", "status", "feature_config", "features"}
+            assert list(rec["features"]) == sorted(CURATION_FEATURE_NAMES) and len(rec["features"]) == 38
+            assert all(isinstance(v, float) and np.isfinite(v) for v in rec["features"].values())
+        else:
+            assert rec["status"] == "error" and isinstance(rec["error"], str) and "features" not in rec
+        records[seq] = rec
+    assert len(configs) == 1
+    return records
+
+
+def test_metrics_jsonl_matches_upstream_schema(exported: tuple[Path, dict]) -> None:
+    root, _ = exported
+    clip = gt_clip()
+    (rec,) = _check_metrics_file(root / "metrics.jsonl").values()
+    assert rec["sequence"] == "strecha_fountain_p11" and rec["status"] == "ok"
+    assert rec["feature_config"] == {"seed": 42, "max_points": 100_000, "mask_path": "masks"}
+    f = rec["features"]
+    k = clip.intrinsics[0]
+    assert f["Frame_Dimension_Statistics_value"] == 96.0
+    assert f["Focal_Length_Statistics_value"] == pytest.approx((k[0, 0] + k[1, 1]) / (2 * 96), rel=1e-6)
+    valid_share = clip.valid_masks[KEEP].mean(axis=(1, 2))
+    assert f["Depth_Map_Completeness_value"] == pytest.approx(valid_share.mean(), abs=1e-12)
+    assert f["Depth_Map_Completeness_Minimum_value"] == pytest.approx(valid_share.min(), abs=1e-12)
+    scene_rec = json.loads((root / "scenes" / "strecha_fountain_p11" / "curation.json").read_text())
+    assert scene_rec == rec
 
 
 def _exr(key: str, data: bytes):
@@ -240,6 +345,9 @@ def test_name_collision_rerun_and_sfm_only(tmp_path: Path) -> None:
     again = export_clip(tmp_path, up_full, "x/walk.mp4", out).columns  # a rerun keeps its name, replaces files
     assert again["scene_name"] == "walk"
     assert (out / "sequence_list.txt").read_text().split() == sorted(["walk", b["scene_name"]])
+    records = _check_metrics_file(out / "metrics.jsonl")
+    assert records["walk"]["status"] == "ok" and records[b["scene_name"]]["status"] == "error"
+    assert "no readable image or depth" in records[b["scene_name"]]["error"]  # sfm only: no depth to sample
     assert not [p for p in out.iterdir() if p.name.startswith(".staging")]
 
 
@@ -358,7 +466,10 @@ def test_whole_pipeline_exports_and_reruns_nothing(tmp_path: Path) -> None:
     # back to the first settings: sfm's rows are current again, export's scene is gone, so export reruns alone
     back = run()
     assert back["tasks_run"] == 1 and back["stages"]["export"] == {"ok": 1}, back
-    assert len(read_scene(out / "scenes" / "orbit_scene")) == 16 and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
+    assert (
+        len(read_scene(out / "scenes" / "orbit_scene")) == 16
+        and (out / "sequence_list.txt").read_text() == "orbit_scene\n"
+    )
 
 
 def test_cli_export_dir_becomes_the_stage_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

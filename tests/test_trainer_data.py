@@ -97,3 +97,61 @@ def test_view_sampling_and_torch_dataset(root: Path) -> None:
         assert len(idx) == 3 and idx[-1] - idx[0] < 4
         assert np.array_equal(np.asarray(it["cam_from_worlds"]), ref["cam_from_worlds"][idx])
         assert np.array_equal(np.asarray(it["images"]), ref["images"][idx])
+
+
+def test_data_source_reprojects_gt_depth_exactly(root: Path) -> None:
+    """The data source's cameras (pixel centres at integers) and depth of a GT-exported scene agree."""
+    orbit = SceneSource(root, "layout").load("orbit")
+    d, ks, cams = orbit["depths"], orbit["intrinsics"], orbit["cam_from_worlds"]
+    for i, j in [(0, 1), (1, 3), (2, 4)]:
+        err = reprojection_errors_px(d[i], ks[i], cams[i], d[j], ks[j], cams[j], center=0.0)
+        assert len(err) > 100 and np.median(err) < 5e-4  # 0.000 px at 3 decimals; float32 cameras
+
+
+def _make_legacy_root(new_root: Path, old: Path) -> None:
+    """An export root as older annotate wrote it: scenes beside shards/ under the root, float64 cameras,
+    intrinsics with pixel centres at integers, meta.json without ``pixel_center_offset``, shard K the same."""
+    import io
+    import json
+    import shutil
+    import tarfile
+
+    old.mkdir()
+    shutil.copy(new_root / "sequence_list.txt", old / "sequence_list.txt")
+    for scene in (new_root / "scenes").iterdir():
+        shutil.copytree(scene, old / scene.name)
+        ks = np.load(scene / "intrinsics.npy").astype(np.float64)
+        ks[:, :2, 2] -= 0.5
+        np.save(old / scene.name / "intrinsics.npy", ks)
+        np.save(old / scene.name / "cam_from_worlds.npy", np.load(scene / "cam_from_worlds.npy").astype(np.float64))
+        meta = json.loads((scene / "meta.json").read_text())
+        del meta["pixel_center_offset"]
+        (old / scene.name / "meta.json").write_text(json.dumps(meta))
+    (old / "shards").mkdir()
+    for shard in (new_root / "shards").iterdir():
+        with tarfile.open(shard) as src, tarfile.open(old / "shards" / shard.name, "w") as dst:
+            for member in src.getmembers():
+                data = src.extractfile(member).read()
+                if member.name.endswith(".json"):
+                    m = json.loads(data)
+                    m["K"] = (np.array(m.pop("K")) - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])).tolist()
+                    del m["pixel_center_offset"]
+                    data = json.dumps(m).encode()
+                member.size = len(data)
+                dst.addfile(member, io.BytesIO(data))
+
+
+def test_older_export_roots_still_read(root: Path, tmp_path: Path) -> None:
+    old = tmp_path / "old"
+    _make_legacy_root(root, old)
+    for fmt in ("layout", "shards"):
+        new_src, old_src = SceneSource(root, fmt), SceneSource(old, fmt)
+        assert old_src.scene_names() == new_src.scene_names()
+        for name in new_src.scene_names():
+            a, b = new_src.load(name), old_src.load(name)
+            assert np.allclose(a["intrinsics"], b["intrinsics"], rtol=0, atol=1e-12), (fmt, name)
+            assert np.array_equal(a["cam_from_worlds"], b["cam_from_worlds"])
+    # exporting a clip into the old root moves its scene into scenes/ and keeps the other scenes readable
+    out = export_clip(tmp_path, build_upstream(tmp_path / "up"), "d/orbit.mp4", old).columns
+    assert out["export_path"] == str(old / "scenes" / "orbit") and not (old / "orbit").exists()
+    assert (old / "npy").is_dir() and (old / "sequence_list.txt").read_text() == "orbit\n"
