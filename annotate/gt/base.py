@@ -184,7 +184,7 @@ def make_extra(
         "distortion": distortion,
         "images_undistorted": images_undistorted,
         "camera_convention": "cam_from_world [R|t], OpenCV axes (x right, y down, z forward); "
-        "K in pixels, pixel centres at integer coordinates",
+        "K in pixels; intrinsics.npy puts pixel centres at +0.5 (pixel_center_offset)",
         "notes": list(notes),
     }
     extra.update(more)

@@ -176,7 +176,7 @@ def render_preset(
         "conventions": {
             "depth": "z-depth along the optical axis, metres; 0 = ray hits nothing (sky)",
             "cam_from_worlds": "camera-from-world [R|t], OpenCV axes (x right, y down, z forward); each shot has its own world frame, z up",
-            "intrinsics": "pixels, pixel centres at integer coordinates, per frame",
+            "intrinsics": "pixels, per frame; intrinsics.npy puts pixel centres at +0.5 (pixel_center_offset)",
             "dynamic_masks": "255 where a moving object covers the pixel centre",
             "masks": "255 where depth is valid and not under the burned-in overlay",
         },

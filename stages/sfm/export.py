@@ -1,5 +1,6 @@
 """Write a reconstruction's registered frames as a unified-layout scene: undistorted images, PINHOLE intrinsics
-in OUR convention (pixel centres at integers: K_ours = K_colmap with cx, cy minus 0.5), camera-from-world poses
+(in memory our convention, pixel centres at integers: K_ours = K_colmap with cx, cy minus 0.5; the written
+``intrinsics.npy`` is COLMAP's and vggt-omega's +0.5, see stages.common.layout), camera-from-world poses
 (OpenCV axes), ingest's frame names and source keys."""
 
 from __future__ import annotations
