@@ -60,7 +60,7 @@ class Config(StageConfig):
 @register
 class ConsistencyStage(Stage):
     name = "consistency"
-    version = 2
+    version = 3
     requires = ("mvs",)
     optional = ("masks",)
     Config = Config

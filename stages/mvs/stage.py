@@ -173,7 +173,7 @@ def _write_dense(d: Path, names: list[str], normals: np.ndarray, costs: np.ndarr
 @register
 class MVSStage(Stage):
     name = "mvs"
-    version = 3
+    version = 4
     requires = ("sfm",)
     optional = ("masks",)
     Config = Config

@@ -229,7 +229,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 16
+    version = 17
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
