@@ -4,9 +4,9 @@ Pixel centres: in every file, ``intrinsics.npy`` follows vggt-omega (and COLMAP,
 of pixel (col, row) is at (col + 0.5, row + 0.5), so a centred 320-wide camera has cx = 160. In memory
 (:class:`Scene` and all our geometry code) the centre of pixel (col, row) is at (col, row), cx = 159.5.
 :func:`write_scene` adds 0.5 to cx and cy, :func:`read_scene` subtracts it. ``meta.json`` records the
-file's convention (``pixel_center_offset``: 0.5); a ``meta.json`` without that key was written by an
-older annotate with integer centres (offset 0) and is read as such; a scene without ``meta.json`` comes
-from another producer of the vggt-omega layout and has offset 0.5.
+file's convention (``pixel_center_offset``: 0.5); a ``meta.json`` without the key means offset 0
+(integer centres, annotate's scenes before the key existed); a scene without ``meta.json`` comes from
+another producer of the vggt-omega layout and has offset 0.5.
 
 A scene directory holds, for N frames of one clip::
 
@@ -52,8 +52,8 @@ FILE_PIXEL_CENTER = 0.5
 
 def shift_principal_point(intrinsics: np.ndarray, offset: float | np.ndarray) -> np.ndarray:
     """(..., 3, 3) pinhole K (bottom row [0, 0, 1]) with ``offset`` pixels (a scalar, or one per leading
-    index) added to cx and cy, float64:
-    ``offset`` +0.5 turns our in-memory convention into the files' one, -0.5 the reverse."""
+    index) added to cx and cy, float64: +0.5 turns our in-memory convention into the files' one, -0.5
+    the reverse."""
     k = np.array(intrinsics, dtype=np.float64)
     k[..., 0, 2] += offset
     k[..., 1, 2] += offset
