@@ -479,7 +479,7 @@ def test_stage_reconstructs_an_orbit_accurately(synth, tmp_path):
     m, pred = _eval(w, row, synth / "gt" / "static-orbit")
     assert m.auc3 >= 80 and m.auc30 >= 95
     assert pred.image_names == [f"{k:05d}.png" for k in range(16)] and pred.sources == list(range(16))
-    gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
+    gt_k = read_scene(synth / "gt" / "static-orbit", load_images=False, load_depths=False).intrinsics[0]
     assert pred.intrinsics[0][0, 0] == pytest.approx(gt_k[0, 0], rel=0.03)
     assert pred.intrinsics[0][0, 2] == pytest.approx(gt_k[0, 2], abs=1e-6)  # principal point fixed at the centre
     assert (w / row["artifact_dir"] / "sparse" / "images.bin").is_file()
@@ -561,7 +561,7 @@ def test_reference_intrinsics_and_poses_without_refinement_reproduce_the_referen
     assert row["init"] == "feed-forward:reference" and row["intrinsics_source"] == "reference"
     m, pred = _eval(w, row, synth / "gt" / "static-orbit")
     assert m.auc3 == pytest.approx(100.0) and m.registered_fraction == 1.0
-    gt_k = np.load(synth / "gt" / "static-orbit" / "intrinsics.npy")[0]
+    gt_k = read_scene(synth / "gt" / "static-orbit", load_images=False, load_depths=False).intrinsics[0]
     assert np.allclose(pred.intrinsics[0], gt_k, atol=1e-6)
     assert row["mean_reprojection_error"] < 1.0
     # poses kept as given are not the data's: their uncertainty under the data is not measured
