@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from annotate.logging_setup import setup_logging
 
 #: Sub-command modules, in the order ``annotate --help`` lists them.
-COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval", "classifier", "train", "predict")
+COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval", "classifier", "train", "selfsup", "predict")
 
 
 class CLIError(Exception):

@@ -41,11 +41,18 @@ class PredictConfig:
 
 
 def load_model(checkpoint: str | Path, device: str = "cpu") -> VGGTOmega:
-    """A VGGT-Ω from a checkpoint folder of ``annotate train`` (its ``config.json`` names the preset), one of
-    its ``model.safetensors`` files, or a released ``.pt``; the preset is found from the weights' shapes."""
+    """A VGGT-Ω from a run folder of ``annotate train`` (its newest checkpoint), a checkpoint folder, a
+    ``model.safetensors``, or a released ``.pt``; the preset is found from the weights' shapes."""
     path = Path(checkpoint)
+    if path.is_dir() and (path / "checkpoints").is_dir():
+        done = sorted((path / "checkpoints").glob("step-*"), key=lambda p: int(p.name.split("-")[1]))
+        if not done:
+            raise CheckpointError(f"{path} is a training run without checkpoints")
+        path = done[-1]
     if path.is_dir():
         path = path / "model.safetensors"
+    if not path.is_file():
+        raise CheckpointError(f"no weights at {path}")
     state = to_release_keys(load_file(str(path)) if path.suffix == ".safetensors" else _read_pt(path))
     width = state["aggregator.camera_token"].shape[-1]
     depth = 1 + max(int(k.split(".")[2]) for k in state if k.startswith("aggregator.frame_blocks."))

@@ -47,6 +47,11 @@ def _nest(target: dict[str, Any], dotted: str, value: Any) -> None:
 
 def load_train_config(path: str | Path | None, overrides: Sequence[str] = (), **fields: Any) -> TrainConfig:
     """``TrainConfig`` from a TOML file, then ``overrides`` (``key=value``, TOML values), then ``fields``."""
+    return build_config(TrainConfig, path, overrides, **fields)
+
+
+def build_config(cls: type, path: str | Path | None, overrides: Sequence[str] = (), **fields: Any) -> Any:
+    """A config dataclass ``cls`` from a TOML file, then ``overrides``, then ``fields`` (None skipped)."""
     data: dict[str, Any] = {}
     if path is not None:
         try:
@@ -65,7 +70,7 @@ def load_train_config(path: str | Path | None, overrides: Sequence[str] = (), **
     for key, value in fields.items():
         if value is not None:
             _nest(data, key, value)
-    return _build(TrainConfig, data, "")
+    return _build(cls, data, "")
 
 
 def parse_root(spec: str) -> tuple[str, float]:

@@ -88,15 +88,22 @@ def checkpoints(run: Path) -> list[Path]:
     return sorted(found, key=lambda p: int(p.name.split("-")[1]))
 
 
-def save_checkpoint(run: Path, step: int, model: nn.Module, opt, sched, keep: int) -> Path:
-    """Write ``checkpoints/step-<step>`` atomically (temporary folder, then rename) and prune old ones."""
+def save_checkpoint(
+    run: Path, step: int, model: nn.Module, opt, sched, keep: int, extra: dict[str, nn.Module] | None = None
+) -> Path:
+    """Write ``checkpoints/step-<step>`` atomically (temporary folder, then rename) and prune old ones.
+
+    ``extra`` modules (an EMA teacher) are written beside the model as ``<name>.safetensors``.
+    """
     root = run / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final = root / f"step-{step:07d}"
     tmp = root / f".tmp-{final.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+    for name, module in {"model": model, **(extra or {})}.items():
+        state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+        save_file(state, str(tmp / f"{name}.safetensors"))
     torch.save({"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict()}, tmp / "state.pt")
     for f in tmp.iterdir():
         with open(f, "rb") as fh:
