@@ -10,6 +10,7 @@ gradient as one process with N·B samples.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -115,28 +116,33 @@ def save_checkpoint(
     return final
 
 
-def _step_loss(
-    model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, step: int, indices: Sequence[int]
+def _sample_loss(
+    model: nn.Module, batch: dict[str, torch.Tensor], b: int, cfg: TrainConfig, step: int, index: int
 ) -> dict[str, torch.Tensor]:
-    """Mean over the batch's samples of each loss part; the pair sampling of sample ``indices[b]`` is seeded
-    by ``(seed, step, indices[b])``, whichever process computes it."""
-    images = batch["images"]
-    out = model(images, return_tokens=cfg.loss.match > 0)
-    totals: dict[str, torch.Tensor] = {}
-    for b in range(images.shape[0]):
-        sample_out = {k: v[b : b + 1] for k, v in out.items() if isinstance(v, torch.Tensor)}
-        if "tokens" in out:
-            sample_out["tokens"] = [None if t is None else t[b : b + 1] for t in out["tokens"]]
-            sample_out["patch_start"] = out["patch_start"]
-        targets = normalise_targets(
-            batch["depth"][b : b + 1], batch["valid"][b : b + 1], batch["extrinsics"][b : b + 1],
-            batch["intrinsics"][b : b + 1],
-        )  # fmt: skip
-        torch.manual_seed((cfg.seed * 1_000_003 + step) * 65_537 + indices[b])
-        parts = training_loss(sample_out, targets, batch["intrinsics"][b : b + 1], images[b : b + 1], cfg.loss)
+    """Loss parts of sample ``b`` of the batch; its pair sampling is seeded by ``(seed, step, index)``."""
+    one = {k: v[b : b + 1] for k, v in batch.items()}
+    out = model(one["images"], return_tokens=cfg.loss.match > 0)
+    targets = normalise_targets(one["depth"], one["valid"], one["extrinsics"], one["intrinsics"])
+    torch.manual_seed((cfg.seed * 1_000_003 + step) * 65_537 + index)
+    return training_loss(out, targets, one["intrinsics"], one["images"], cfg.loss)
+
+
+def _accumulate(
+    model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, step: int, indices: Sequence[int]
+) -> dict[str, float]:
+    """Forward and backward one sample at a time, gradients summed with weight 1/B (DDP synchronises on the
+    last sample only). Each sample is computed alone, so the arithmetic does not depend on how many samples
+    a process holds. Returns the mean of each loss part."""
+    n = len(indices)
+    means: dict[str, float] = {}
+    for b, index in enumerate(indices):
+        sync = b == n - 1 or not isinstance(model, nn.parallel.DistributedDataParallel)
+        with contextlib.nullcontext() if sync else model.no_sync():
+            parts = _sample_loss(model, batch, b, cfg, step, index)
+            (parts["loss"] / n).backward()
         for k, v in parts.items():
-            totals[k] = totals.get(k, 0.0) + v / images.shape[0]
-    return totals
+            means[k] = means.get(k, 0.0) + float(v.detach()) / n
+    return means
 
 
 def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str | Path, resume: bool = False) -> Path:
@@ -179,9 +185,8 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
         if device is not None:
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
         model.train()
-        parts = _step_loss(ddp, batch, cfg, step, indices)
         opt.zero_grad(set_to_none=True)
-        parts["loss"].backward()
+        parts = _accumulate(ddp, batch, cfg, step, indices)
         grad_norm = (
             nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip) if cfg.optim.grad_clip > 0 else None
         )
@@ -191,7 +196,7 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
         last_step = done == cfg.steps or (cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds)
         if metrics is not None and (done % cfg.log_every == 0 or last_step or step == start):
             record: dict[str, Any] = {"step": done, "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - t0}
-            record |= {k: float(v.detach()) for k, v in parts.items()}
+            record |= parts
             if grad_norm is not None:
                 record["grad_norm"] = float(grad_norm)
             metrics.write(json.dumps(record) + "\n")
