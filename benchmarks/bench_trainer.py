@@ -43,7 +43,9 @@ def render(root: Path, seeds: range) -> list[Path]:
 
 
 def annotate(*args: str) -> str:
-    return subprocess.run([sys.executable, "-m", "annotate.cli", *args], check=True, capture_output=True, text=True).stdout
+    return subprocess.run(
+        [sys.executable, "-m", "annotate.cli", *args], check=True, capture_output=True, text=True
+    ).stdout
 
 
 def constant_predictions(gt_root: Path, out: Path, focal_px: float) -> None:
@@ -73,7 +75,7 @@ def mean_scores(lines: str) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--work", type=Path, default=Path("bench_trainer"))
+    parser.add_argument("--work", type=Path, default=Path("bench-out/trainer"))
     parser.add_argument("--budget-min", type=float, default=30.0)
     parser.add_argument("--seeds", type=int, default=25)
     parser.add_argument("--heldout", type=int, default=3)

@@ -136,3 +136,14 @@ def test_tiny_overfits_one_scene_and_scores_through_predict_and_eval(synth_root,
                          check=True, capture_output=True, text=True).stdout  # fmt: skip
     scores = json.loads(out.splitlines()[0])
     assert scores["auc30"] >= 90 and scores["delta125"] >= 90, scores
+
+
+def test_the_cuda_step_script_runs_its_cpu_path_and_refuses_without_cuda():
+    script = Path(__file__).parent.parent / "benchmarks" / "cuda_train_step.py"
+    args = [sys.executable, str(script), "--preset", "tiny", "--frames", "2", "--size", "32", "--steps", "1"]
+    out = subprocess.run([*args, "--device", "cpu"], check=True, capture_output=True, text=True).stdout
+    rows = [line for line in out.splitlines() if line.startswith("| VGGT")]
+    assert [r.split("|")[1].strip() for r in rows] == ["VGGT-Ω", "VGGT-style"]
+    assert all(float(r.split("|")[2]) > 0 for r in rows)
+    if not torch.cuda.is_available():
+        assert subprocess.run(args, capture_output=True).returncode == 2
