@@ -101,8 +101,10 @@ def test_a_killed_run_resumes_to_the_same_parameters(synth_root, tmp_path):
 
 
 @pytest.mark.slow
-def test_two_processes_match_one_process_with_the_same_global_batch(synth_root, tmp_path):
+@pytest.mark.parametrize("strategy", ["ddp", "fsdp"])
+def test_two_processes_match_one_process_with_the_same_global_batch(synth_root, tmp_path, strategy):
     common = ["train", "--data", str(synth_root), *SMALL, "--set", "steps=20", "--set", "checkpoint_every=20"]
+    common += ["--set", f"strategy={strategy}"]
     common += ["--set", "sample.augment=false"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     single = tmp_path / "single"

@@ -212,5 +212,6 @@ def train_selfsup(cfg: SelfSupConfig, workdirs: Sequence[str | Path], run: str |
                 metrics.write(json.dumps(record) + "\n")
                 metrics.flush()
             if done % cfg.checkpoint_every == 0 or done == cfg.steps:
-                last = save_checkpoint(run, done, student, opt, sched, cfg.keep_checkpoints, {"teacher": teacher})
+                tensors = {"model": student.state_dict(), "teacher": teacher.state_dict()}
+                last = save_checkpoint(run, done, tensors, opt.state_dict(), sched.state_dict(), cfg.keep_checkpoints)
     return last

@@ -16,16 +16,18 @@ import json
 import logging
 import os
 import shutil
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from torch import nn
+from tqdm import tqdm
 
 from annotate.trainer.batches import BatchMaker, SampleConfig
 from annotate.trainer.geometry import normalise_targets
@@ -56,6 +58,8 @@ class TrainConfig:
     """Steps between checkpoints (the last step always writes one)."""
     keep_checkpoints: int = 2
     """Newest checkpoints kept on disk."""
+    strategy: Literal["ddp", "fsdp"] = "ddp"
+    """Data parallelism under ``torchrun``: DDP, or FSDP2 (``fully_shard`` per aggregator block and per head)."""
     log_every: int = 10
     """Steps between metric lines."""
     max_seconds: float | None = None
@@ -90,11 +94,11 @@ def checkpoints(run: Path) -> list[Path]:
 
 
 def save_checkpoint(
-    run: Path, step: int, model: nn.Module, opt, sched, keep: int, extra: dict[str, nn.Module] | None = None
+    run: Path, step: int, tensors: dict[str, dict[str, torch.Tensor]], optimizer: dict, scheduler: dict, keep: int
 ) -> Path:
     """Write ``checkpoints/step-<step>`` atomically (temporary folder, then rename) and prune old ones.
 
-    ``extra`` modules (an EMA teacher) are written beside the model as ``<name>.safetensors``.
+    ``tensors`` maps file stems to state dicts (``model``, and ``teacher`` for self-supervision).
     """
     root = run / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
@@ -102,10 +106,9 @@ def save_checkpoint(
     tmp = root / f".tmp-{final.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    for name, module in {"model": model, **(extra or {})}.items():
-        state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
-        save_file(state, str(tmp / f"{name}.safetensors"))
-    torch.save({"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict()}, tmp / "state.pt")
+    for name, state in tensors.items():
+        save_file({k: v.detach().cpu().contiguous() for k, v in state.items()}, str(tmp / f"{name}.safetensors"))
+    torch.save({"step": step, "optimizer": optimizer, "scheduler": scheduler}, tmp / "state.pt")
     for f in tmp.iterdir():
         with open(f, "rb") as fh:
             os.fsync(fh.fileno())
@@ -114,6 +117,43 @@ def save_checkpoint(
     for old in checkpoints(run)[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def _parallel(model: VGGTOmega, strategy: str) -> nn.Module:
+    """The model wrapped for data parallelism across the process group."""
+    if strategy == "ddp":
+        return nn.parallel.DistributedDataParallel(model)
+    from torch.distributed.fsdp import fully_shard
+
+    agg = model.aggregator
+    for block in [*agg.patch_embed.blocks, *agg.frame_blocks, *agg.inter_frame_blocks]:
+        fully_shard(block)
+    for head in (model.camera_head, model.dense_head):
+        fully_shard(head)
+    return fully_shard(model)
+
+
+def _full_states(model: nn.Module, opt, sharded: bool) -> tuple[dict[str, torch.Tensor], dict]:
+    """Unsharded model and optimizer state dicts (a collective under FSDP2: every rank calls it)."""
+    if not sharded:
+        return model.state_dict(), opt.state_dict()
+    from torch.distributed.checkpoint.state_dict import (
+        StateDictOptions,
+        get_model_state_dict,
+        get_optimizer_state_dict,
+    )
+
+    options = StateDictOptions(full_state_dict=True, cpu_offload=True)
+    return get_model_state_dict(model, options=options), get_optimizer_state_dict(model, opt, options=options)
+
+
+def _load_optimizer(model: nn.Module, opt, state: dict, sharded: bool) -> None:
+    if not sharded:
+        opt.load_state_dict(state)
+        return
+    from torch.distributed.checkpoint.state_dict import StateDictOptions, set_optimizer_state_dict
+
+    set_optimizer_state_dict(model, opt, state, options=StateDictOptions(full_state_dict=True))
 
 
 def _sample_loss(
@@ -137,7 +177,7 @@ def _accumulate(
     means: dict[str, float] = {}
     for b, index in enumerate(indices):
         sync = b == n - 1 or not isinstance(model, nn.parallel.DistributedDataParallel)
-        with contextlib.nullcontext() if sync else model.no_sync():
+        with contextlib.nullcontext() if sync else model.no_sync():  # FSDP2 reduces every backward
             parts = _sample_loss(model, batch, b, cfg, step, index)
             (parts["loss"] / n).backward()
         for k, v in parts.items():
@@ -145,10 +185,28 @@ def _accumulate(
     return means
 
 
+def _log_step(metrics, done: int, cfg: TrainConfig, lr: float, seconds: float, parts: dict, grad_norm) -> None:
+    record: dict[str, Any] = {"step": done, "lr": lr, "seconds": seconds} | parts
+    if grad_norm is not None:
+        record["grad_norm"] = float(grad_norm)
+    metrics.write(json.dumps(record) + "\n")
+    metrics.flush()
+    log.info("step %d/%d loss %.4f", done, cfg.steps, record["loss"])
+
+
+def _any_rank(flag: bool, distributed: bool, device) -> bool:
+    if not distributed:
+        return flag
+    t = torch.tensor([float(flag)], device=device)
+    dist.all_reduce(t)
+    return bool(t.item() > 0)
+
+
 def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str | Path, resume: bool = False) -> Path:
-    """Train for ``cfg.steps`` steps; returns the last checkpoint folder."""
+    """Train for ``cfg.steps`` steps (or ``cfg.max_seconds``); returns the last checkpoint folder."""
     distributed = _init_distributed()
     rank, world = _world()
+    sharded = distributed and cfg.strategy == "fsdp"
     run = Path(run)
     if rank == 0:
         run.mkdir(parents=True, exist_ok=True)
@@ -159,62 +217,66 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
     model = VGGTOmega(preset(cfg.preset, checkpointing=cfg.checkpointing))
     if cfg.init_from:
         model.load_weights(cfg.init_from)
-    if device is not None:
-        model.to(device)
-    opt, sched = make_optimizer(model, cfg.optim, cfg.steps)
-    start = 0
     found = checkpoints(run) if resume else []
+    state = None
     if found:
-        last = found[-1]
-        model.load_state_dict(load_file(str(last / "model.safetensors"), device=str(device or "cpu")))
-        state = torch.load(last / "state.pt", map_location=device or "cpu", weights_only=True)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        start = int(state["step"])
-        log.info("resuming %s from step %d", run, start)
+        model.load_state_dict(load_file(str(found[-1] / "model.safetensors")))
+        state = torch.load(found[-1] / "state.pt", map_location="cpu", weights_only=True)
+        log.info("resuming %s from step %d", run, state["step"])
     elif resume:
         log.info("no checkpoint in %s: starting from step 0", run)
-    ddp = nn.parallel.DistributedDataParallel(model) if distributed else model
+    if device is not None:
+        model.to(device)
+    wrapped = _parallel(model, cfg.strategy) if distributed else model
+    opt, sched = make_optimizer(wrapped, cfg.optim, cfg.steps)
+    start = 0
+    if state is not None:
+        _load_optimizer(wrapped, opt, state["optimizer"], sharded)
+        sched.load_state_dict(state["scheduler"])
+        start = int(state["step"])
     maker = BatchMaker(roots, cfg.sample, seed=cfg.seed)
     metrics = (run / "metrics.jsonl").open("a") if rank == 0 else None
     last_ckpt = found[-1] if found else None
+    bar = tqdm(total=cfg.steps, initial=start, unit="step", disable=rank != 0 or not sys.stderr.isatty())
     t0 = time.perf_counter()
     for step in range(start, cfg.steps):
         indices = range(rank * cfg.batch_size, (rank + 1) * cfg.batch_size)
         batch = maker.batch(step, indices)
         if device is not None:
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-        model.train()
+        wrapped.train()
         opt.zero_grad(set_to_none=True)
-        parts = _accumulate(ddp, batch, cfg, step, indices)
-        grad_norm = (
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip) if cfg.optim.grad_clip > 0 else None
-        )
+        parts = _accumulate(wrapped, batch, cfg, step, indices)
+        clip = cfg.optim.grad_clip
+        grad_norm = nn.utils.clip_grad_norm_(wrapped.parameters(), clip) if clip > 0 else None
         opt.step()
         sched.step()
         done = step + 1
-        last_step = done == cfg.steps or (cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds)
-        if metrics is not None and (done % cfg.log_every == 0 or last_step or step == start):
-            record: dict[str, Any] = {"step": done, "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - t0}
-            record |= parts
-            if grad_norm is not None:
-                record["grad_norm"] = float(grad_norm)
-            metrics.write(json.dumps(record) + "\n")
-            metrics.flush()
-            log.info("step %d/%d loss %.4f", done, cfg.steps, record["loss"])
-        out_of_time = cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds
-        if distributed:
-            flag = torch.tensor([float(out_of_time)], device=device)
-            dist.all_reduce(flag)
-            out_of_time = bool(flag.item() > 0)
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps or out_of_time:
+        bar.update(1)
+        bar.set_postfix(loss=f"{parts['loss']:.3f}")
+        out_of_time = _any_rank(
+            cfg.max_seconds is not None and time.perf_counter() - t0 > cfg.max_seconds, distributed, device
+        )
+        final = done == cfg.steps or out_of_time
+        if metrics is not None and (done % cfg.log_every == 0 or final or step == start):
+            grad = (
+                None
+                if grad_norm is None
+                else float(grad_norm.full_tensor() if hasattr(grad_norm, "full_tensor") else grad_norm)
+            )
+            _log_step(metrics, done, cfg, sched.get_last_lr()[0], time.perf_counter() - t0, parts, grad)
+        if done % cfg.checkpoint_every == 0 or final:
+            model_state, opt_state = _full_states(wrapped if sharded else model, opt, sharded)
             if rank == 0:
-                last_ckpt = save_checkpoint(run, done, model, opt, sched, cfg.keep_checkpoints)
+                last_ckpt = save_checkpoint(
+                    run, done, {"model": model_state}, opt_state, sched.state_dict(), cfg.keep_checkpoints
+                )
             if distributed:
                 dist.barrier()
         if out_of_time:
             log.info("time budget of %.0f s spent after %d steps", cfg.max_seconds, done)
             break
+    bar.close()
     if metrics is not None:
         metrics.close()
     if distributed:
