@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from parity import assert_matches_fixture
@@ -13,6 +14,7 @@ from safetensors.torch import load_file
 from annotate.trainer.model import pose_encoding
 from annotate.trainer.model.checkpoint import CheckpointMismatch
 from annotate.trainer.model.vggt import VGGT, VGGTConfig
+from annotate.trainer.model.vggt_input import plan, preprocess
 
 REFERENCE = Path("../shared/reference")
 PARITY = REFERENCE / "parity" / "vggt"
@@ -99,3 +101,37 @@ def test_vggt_loads_a_file_with_track_head_keys_and_rejects_a_foreign_one(tmp_pa
         VGGT(cfg).load_weights(tmp_path / "cut.pt")
     with pytest.raises(ValueError, match="multiple of the patch size"):
         model(torch.rand(2, 3, 30, 42))
+
+
+@pytest.mark.parametrize("frame_hw", [(480, 640), (640, 480), (375, 1242), (518, 518)])
+@pytest.mark.parametrize("mode", ["crop", "pad"])
+def test_intrinsics_survive_the_resize_and_crop_exactly(frame_hw, mode):
+    geo = plan(frame_hw, mode)
+    h, w = geo.model_hw
+    assert h % 14 == 0 and w % 14 == 0 and max(h, w) <= 518
+    k = np.array([[700.0, 0, frame_hw[1] / 2 - 0.5 + 3.2], [0, 690.0, frame_hw[0] / 2 - 0.5 - 1.7], [0, 0, 1]])
+    assert np.abs(geo.intrinsics_to_frame(geo.intrinsics_to_model(k)) - k).max() < 1e-9
+    # A point seen at frame pixel u (centres at integer coordinates) is seen at geo.to_model(u + 0.5) in the input.
+    points = np.array([[0.3, -0.2, 2.0], [-1.0, 0.5, 5.0], [0.0, 0.0, 1.0]])
+    uv_frame = (points @ k.T)[:, :2] / points[:, 2:] + 0.5
+    uv_model = (points @ geo.intrinsics_to_model(k).T)[:, :2] / points[:, 2:]
+    assert np.abs(geo.to_model(uv_frame) - uv_model).max() < 1e-6
+    # VGGT's own cameras (principal point at the input's centre) land at the frame's centre after a centred crop.
+    k_model = np.array([[400.0, 0, w / 2], [0, 400.0, h / 2], [0, 0, 1]])
+    back = geo.intrinsics_to_frame(k_model)
+    assert abs(back[0, 2] - (frame_hw[1] / 2 - 0.5)) < 1e-6 and abs(back[1, 2] - (frame_hw[0] / 2 - 0.5)) < 1e-6
+
+
+def test_preprocess_matches_upstream_sizes_and_padding():
+    frames = [np.full((480, 640, 3), 200, np.uint8), np.zeros((480, 640, 3), np.uint8)]
+    images, geo = preprocess(frames, "crop")
+    assert images.shape == (2, 3, 392, 518) and geo.model_hw == (392, 518)
+    assert abs(images[0].mean().item() - 200 / 255) < 1e-6 and 0.0 <= images.min() <= images.max() <= 1.0
+    tall, geo_tall = preprocess([np.zeros((640, 480, 3), np.uint8)], "crop")
+    assert tall.shape == (1, 3, 518, 518) and geo_tall.y0 == (686 - 518) // 2
+    padded, geo_pad = preprocess([np.zeros((640, 480, 3), np.uint8)], "pad")
+    assert padded.shape == (1, 3, 518, 518)
+    assert padded[0, :, :, :10].min().item() == 1.0  # white padding left and right of the 392-px-wide frame
+    assert geo_pad.model_hw == (518, 518)
+    with pytest.raises(ValueError, match="share a size"):
+        preprocess([np.zeros((4, 4, 3), np.uint8), np.zeros((4, 6, 3), np.uint8)])
