@@ -23,15 +23,28 @@ class RunConfig:
     plugins: tuple[str, ...] = ()
 
 
+def read_toml(path: str | Path | None) -> dict[str, Any]:
+    """The tables of a TOML file ({} for None); an unreadable file is a ``ConfigError``."""
+    if path is None:
+        return {}
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"cannot read config {path}: {exc}") from exc
+
+
+def toml_value(raw: str) -> Any:
+    """A ``--set`` value parsed as TOML (numbers, booleans, lists, quoted strings), else the string itself."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
 def load_run_config(path: str | Path | None, overrides: Sequence[str] = (), plugins: Sequence[str] = ()) -> RunConfig:
     """Read a TOML config (top-level ``plugins = [...]``, one table per stage) and apply
     ``stage.key=value`` overrides (values are parsed as TOML when they can be, else taken as strings)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"cannot read config {path}: {exc}") from exc
+    data = read_toml(path)
     plugin_list = list(data.pop("plugins", [])) + list(plugins)
     stages: dict[str, dict[str, Any]] = {}
     for section, values in data.items():
@@ -43,11 +56,7 @@ def load_run_config(path: str | Path | None, overrides: Sequence[str] = (), plug
         stage, dot, name = key.strip().partition(".")
         if not sep or not dot or not name:
             raise ConfigError(f"--set expects stage.key=value, got {item!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        stages.setdefault(stage, {})[name] = value
+        stages.setdefault(stage, {})[name] = toml_value(raw)
     return RunConfig(stages=stages, plugins=tuple(plugin_list))
 
 

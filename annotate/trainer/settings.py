@@ -7,12 +7,12 @@ Keys are the ``TrainConfig`` field names; nested settings are TOML tables or dot
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from annotate.pipeline import read_toml, toml_value
 from annotate.trainer.train import TrainConfig
 from stages.base import ConfigError, _coerce
 
@@ -52,21 +52,12 @@ def load_train_config(path: str | Path | None, overrides: Sequence[str] = (), **
 
 def build_config(cls: type, path: str | Path | None, overrides: Sequence[str] = (), **fields: Any) -> Any:
     """A config dataclass ``cls`` from a TOML file, then ``overrides``, then ``fields`` (None skipped)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"cannot read trainer config {path}: {exc}") from exc
+    data = read_toml(path)
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--set expects key=value, got {item!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        _nest(data, key.strip(), value)
+        _nest(data, key.strip(), toml_value(raw))
     for key, value in fields.items():
         if value is not None:
             _nest(data, key, value)
