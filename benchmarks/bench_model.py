@@ -1,5 +1,6 @@
-"""VGGT-Ω model costs on the meta device (nothing allocated): parameters per preset, aggregator FLOPs of
-register attention against global attention, and training-activation bytes against a VGGT-style variant.
+"""Our models against the upstream parity fixtures, then VGGT-Ω costs on the meta device (nothing allocated):
+parameters per preset, aggregator FLOPs of register attention against global attention, and
+training-activation bytes against a VGGT-style variant.
 
     python benchmarks/bench_model.py [--frames 24] [--size 512]
 
@@ -10,14 +11,28 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import torch
 
 from annotate.trainer.model.accounting import activation_bytes, aggregator_flops, layer_flops
 from annotate.trainer.model.baseline import VGGTStyle
+from annotate.trainer.model.parity import fixture_outputs
 from annotate.trainer.model.vggt_omega import PRESETS, VGGTOmega, preset
 
 PAPER_QUARTER = (2, 6, 9, 14, 17, 20)  # 6 of 24 = the paper's "25 %", the released five plus layer 17
+
+
+def parity_table(reference: Path) -> None:
+    """Max abs difference of every stored upstream output, for both fixtures."""
+    print("| fixture | output | shape | max abs error |")
+    print("|---|---|---|---|")
+    for name in ("vggt_omega", "vggt"):
+        ours, theirs = fixture_outputs(reference / "parity" / name)
+        for key in sorted(theirs):
+            err = (ours[key] - theirs[key]).abs().max().item()
+            print(f"| {name} | `{key}` | {list(theirs[key].shape)} | {err:.1e} |")
+    print()
 
 
 def parameters_table() -> None:
@@ -79,8 +94,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--reference", type=Path, default=Path("../shared/reference"))
     args = parser.parse_args()
     t0 = time.perf_counter()
+    if (args.reference / "parity").is_dir():
+        parity_table(args.reference)
     parameters_table()
     flops_table(args.frames, args.size)
     memory_table(args.frames, args.size, ("tiny", "200m", "1b"))

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import torch
 from parity import assert_matches_fixture
-from safetensors.torch import load_file
 
-from annotate.trainer.model import pose_encoding
 from annotate.trainer.model.checkpoint import CheckpointMismatch
-from annotate.trainer.model.vggt import VGGT, VGGTConfig
+from annotate.trainer.model.parity import fixture_outputs, vggt_config
+from annotate.trainer.model.vggt import VGGT
 from annotate.trainer.model.vggt_input import plan, preprocess
 
 REFERENCE = Path("../shared/reference")
@@ -35,40 +34,8 @@ PARITY_ATOL = {
 VGGT_1B_PARAMETERS_WITHOUT_TRACK_HEAD = 1_256_537_516 - 65_941_396
 
 
-def parity_config() -> VGGTConfig:
-    cfg = json.loads((PARITY / "config.json").read_text())["constructor"]
-    pe, dpt = cfg["patch_embed_vit_large_overrides"], cfg["DPTHead_kwargs_both_heads"]
-    return VGGTConfig(
-        embed_dim=cfg["VGGT_kwargs"]["embed_dim"],
-        depth=cfg["Aggregator_kwargs"]["depth"],
-        num_heads=cfg["Aggregator_kwargs"]["num_heads"],
-        encoder_depth=pe["depth"],
-        encoder_heads=pe["num_heads"],
-        dpt_features=dpt["features"],
-        dpt_out_channels=tuple(dpt["out_channels"]),
-        dpt_layers=tuple(dpt["intermediate_layer_idx"]),
-    )
-
-
 def test_parity_vggt_reproduces_upstream_outputs():
-    model = VGGT(parity_config()).eval()
-    model.load_state_dict(load_file(str(PARITY / "state_dict.safetensors")), strict=True)
-    images = load_file(str(PARITY / "input.safetensors"))["images"]
-    reference = load_file(str(PARITY / "outputs.safetensors"))
-    seen = {}
-    model.aggregator.patch_embed.register_forward_hook(lambda m, i, o: seen.setdefault("patches", o))
-    model.aggregator.register_forward_hook(lambda m, i, o: seen.setdefault("layers", o))
-    with torch.no_grad():
-        out = model(images)
-    extrinsics, intrinsics = pose_encoding.decode(out["pose_enc"], tuple(images.shape[-2:]))
-    ours = {k: out[k] for k in ("pose_enc", "depth", "depth_conf", "world_points", "world_points_conf")}
-    ours |= {f"pose_enc_iter_{i}": p for i, p in enumerate(out["pose_enc_list"])}
-    ours |= {f"aggregator.layer_{i:02d}": t for i, t in enumerate(seen["layers"])}
-    ours |= {
-        "patch_embed.x_norm_patchtokens": seen["patches"],
-        "decoded.extrinsics": extrinsics,
-        "decoded.intrinsics": intrinsics,
-    }
+    ours, reference = fixture_outputs(PARITY)
     assert_matches_fixture(ours, reference, PARITY_ATOL)
 
 
@@ -85,7 +52,7 @@ def test_checkpoint_keys_match_the_vggt_1b_listing():
 
 def test_vggt_loads_a_file_with_track_head_keys_and_rejects_a_foreign_one(tmp_path):
     torch.manual_seed(0)
-    cfg = parity_config()
+    cfg = vggt_config(PARITY)
     model = VGGT(cfg).eval()
     state = dict(model.state_dict())
     state["track_head.tracker.flow_head.weight"] = torch.zeros(130, 384)

@@ -8,14 +8,15 @@ from pathlib import Path
 import pytest
 import torch
 from parity import assert_matches_fixture
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from annotate.trainer.model import pose_encoding
 from annotate.trainer.model.accounting import activation_bytes, aggregator_flops
 from annotate.trainer.model.baseline import VGGTStyle
 from annotate.trainer.model.checkpoint import OMEGA_PRE_RELEASE_RENAMES, CheckpointMismatch
 from annotate.trainer.model.encoder import EncoderConfig, VisionEncoder, load_encoder_weights
-from annotate.trainer.model.vggt_omega import OmegaConfig, VGGTOmega, preset
+from annotate.trainer.model.parity import fixture_outputs
+from annotate.trainer.model.vggt_omega import VGGTOmega, preset
 
 REFERENCE = Path("../shared/reference")
 PARITY = REFERENCE / "parity" / "vggt_omega"
@@ -37,45 +38,8 @@ PARITY_ATOL = {
 RELEASED_PARAMETERS = 1_143_814_185
 
 
-def parity_config() -> OmegaConfig:
-    """The fixture's constructor arguments (its config.json)."""
-    cfg = json.loads((PARITY / "config.json").read_text())["constructor"]
-    agg, dense = cfg["Aggregator_kwargs"], cfg["DenseHead_kwargs"]
-    pe = cfg["patch_embed_DinoVisionTransformer_overrides"]
-    width = cfg["VGGTOmega_kwargs"]["embed_dim"]
-    return OmegaConfig(
-        embed_dim=width,
-        depth=agg["depth"],
-        num_heads=agg["num_heads"],
-        num_register_tokens=agg["num_register_tokens"],
-        register_layers=tuple(agg["register_attention_block_indices"]),
-        cached_layers=tuple(agg["cached_layer_indices"]),
-        encoder=EncoderConfig(embed_dim=width, depth=pe["depth"], num_heads=pe["num_heads"]),
-        dense_features=dense["features"],
-        dense_out_channels=tuple(dense["out_channels"]),
-    )
-
-
 def test_parity_vggt_omega_reproduces_upstream_outputs():
-    model = VGGTOmega(parity_config()).eval()
-    model.load_state_dict(load_file(str(PARITY / "state_dict.safetensors")), strict=True)
-    images = load_file(str(PARITY / "input.safetensors"))["images"]
-    reference = load_file(str(PARITY / "outputs.safetensors"))
-    encoded = {}
-    model.aggregator.patch_embed.register_forward_hook(lambda m, i, o: encoded.setdefault("tokens", o))
-    with torch.no_grad():
-        out = model(images, return_tokens=True)
-    extrinsics, intrinsics = pose_encoding.decode(out["pose_enc"], tuple(images.shape[-2:]))
-    ours = {
-        "pose_enc": out["pose_enc"],
-        "depth": out["depth"],
-        "depth_conf": out["depth_conf"],
-        "camera_and_register_tokens": out["camera_and_register_tokens"],
-        "patch_embed.x_norm_patchtokens": encoded["tokens"],
-        "decoded.extrinsics": extrinsics,
-        "decoded.intrinsics": intrinsics,
-    }
-    ours |= {f"aggregator.layer_{i:02d}": out["tokens"][i] for i in parity_config().cached_layers}
+    ours, reference = fixture_outputs(PARITY)
     assert_matches_fixture(ours, reference, PARITY_ATOL)
 
 
