@@ -149,3 +149,13 @@ def test_the_cuda_step_script_runs_its_cpu_path_and_refuses_without_cuda():
     assert all(float(r.split("|")[2]) > 0 for r in rows)
     if not torch.cuda.is_available():
         assert subprocess.run(args, capture_output=True).returncode == 2
+
+
+def test_a_run_folder_with_checkpoints_needs_resume(synth_root, tmp_path):
+    args = ["train", "--data", str(synth_root), "--out", str(tmp_path / "run"), *SMALL, "--set", "steps=1"]
+    assert cli(args) == 0
+    assert cli(args) == 2  # a second run into the same folder would mix two runs' checkpoints
+    assert cli([*args, "--resume"]) == 0
+    with pytest.raises(SystemExit):
+        cli(["train", "--out", str(tmp_path / "x")])  # --data is required
+    assert cli(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "y")]) == 2

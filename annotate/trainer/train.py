@@ -33,7 +33,7 @@ from annotate.trainer.batches import BatchMaker, SampleConfig
 from annotate.trainer.geometry import normalise_targets
 from annotate.trainer.losses import LossConfig, training_loss
 from annotate.trainer.model.vggt_omega import VGGTOmega, preset
-from annotate.trainer.optim import OptimConfig, make_optimizer
+from annotate.trainer.optim import OptimConfig, lr_factor, make_optimizer
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,8 @@ class TrainConfig:
     log_every: int = 10
     """Steps between metric lines."""
     max_seconds: float | None = None
-    """Wall-clock budget: the run checkpoints and stops after the first step past it (a fixed-budget run)."""
+    """Wall-clock budget: the run checkpoints and stops after the first step past it, and its warm-up and
+    decay follow the share of the budget spent instead of the step count (not bit-reproducible)."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """Frame choice and augmentation."""
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -218,6 +219,8 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
     if cfg.init_from:
         model.load_weights(cfg.init_from)
     found = checkpoints(run) if resume else []
+    if not resume and checkpoints(run):
+        raise ValueError(f"{run} already holds checkpoints: pass --resume to continue it, or choose a new --out")
     state = None
     if found:
         model.load_state_dict(load_file(str(found[-1] / "model.safetensors")))
@@ -251,6 +254,11 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
         grad_norm = nn.utils.clip_grad_norm_(wrapped.parameters(), clip) if clip > 0 else None
         opt.step()
         sched.step()
+        if cfg.max_seconds is not None:  # a budget run: warm-up and decay follow the share of the budget spent
+            share = min(1.0, (time.perf_counter() - t0) / cfg.max_seconds)
+            factor = lr_factor(round(share * (cfg.steps - 1)), cfg.steps, cfg.optim)
+            for group in opt.param_groups:
+                group["lr"] = group["initial_lr"] * factor
         done = step + 1
         bar.update(1)
         bar.set_postfix(loss=f"{parts['loss']:.3f}")
@@ -264,7 +272,8 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
                 if grad_norm is None
                 else float(grad_norm.full_tensor() if hasattr(grad_norm, "full_tensor") else grad_norm)
             )
-            _log_step(metrics, done, cfg, sched.get_last_lr()[0], time.perf_counter() - t0, parts, grad)
+            lr = max(g["lr"] for g in opt.param_groups)
+            _log_step(metrics, done, cfg, lr, time.perf_counter() - t0, parts, grad)
         if done % cfg.checkpoint_every == 0 or final:
             model_state, opt_state = _full_states(wrapped if sharded else model, opt, sharded)
             if rank == 0:
