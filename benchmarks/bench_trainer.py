@@ -81,6 +81,7 @@ def main() -> None:
     parser.add_argument("--heldout", type=int, default=3)
     parser.add_argument("--export", type=Path, default=Path("sample/work/export"))
     parser.add_argument("--pixel-area", type=int, default=96 * 128)
+    parser.add_argument("--lr", type=float, default=2e-4, help="peak learning rate")
     args = parser.parse_args()
     t0 = time.perf_counter()
     train_roots = render(args.work / "train", range(args.seeds))
@@ -96,10 +97,15 @@ def main() -> None:
     else:
         print(f"no pipeline export at {args.export}: synthetic scenes only")
     run = args.work / "run"
-    common = [f"sample.pixel_area={args.pixel_area}", "sample.frames=[2,8]", "checkpoint_every=200"]
+    common = [
+        f"sample.pixel_area={args.pixel_area}",
+        "sample.frames=[2,8]",
+        "checkpoint_every=200",
+        f"optim.lr={args.lr}",
+    ]
     sets = [x for s in common for x in ("--set", s)]
     untrained = args.work / "untrained"
-    annotate("train", *data, "--out", str(untrained), *sets, "--set", "steps=1", "--set", "optim.lr=0")
+    annotate("train", *data, "--out", str(untrained), *sets, "--set", "steps=1", "--set", "optim.lr=0.0")
     t1 = time.perf_counter()
     annotate("train", *data, "--out", str(run), *sets, "--set", "steps=100000",
              "--set", f"max_seconds={args.budget_min * 60}")  # fmt: skip
@@ -125,7 +131,7 @@ def main() -> None:
         lines += annotate("eval", "--pred", str(pred), "--gt", str(g), "--json")
     results["constant"] = mean_scores(lines)
     print(f"\n`tiny`, {steps} steps in {train_s / 60:.1f} min on this machine, "
-          f"{args.pixel_area} px per frame, 2-8 frames per sample\n")  # fmt: skip
+          f"{args.pixel_area} px per frame, 2-8 frames per sample, peak lr {args.lr}\n")  # fmt: skip
     print("| model | held-out scenes | AUC@3 | AUC@30 | δ<1.25 % | focal error % |")
     print("|---|---|---|---|---|---|")
     for label, r in results.items():
