@@ -106,12 +106,14 @@ def test_two_processes_match_one_process_with_the_same_global_batch(synth_root, 
     common = ["train", "--data", str(synth_root), *SMALL, "--set", "steps=20", "--set", "checkpoint_every=20"]
     common += ["--set", f"strategy={strategy}"]
     common += ["--set", "sample.augment=false"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # gloo otherwise picks the interface of the host name; the two processes talk over loopback only
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo", "MASTER_ADDR": "127.0.0.1"}
     single = tmp_path / "single"
     subprocess.run(_annotate(*common, "--set", "batch_size=2", "--out", str(single)), check=True, env=env,
                    capture_output=True)  # fmt: skip
     ddp = tmp_path / "ddp"
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--local-addr", "127.0.0.1"]
+    torchrun += ["--nproc_per_node", "2"]
     subprocess.run([*torchrun, "-m", "annotate.cli", *common, "--set", "batch_size=1", "--out", str(ddp)],
                    check=True, env=env, capture_output=True)  # fmt: skip
     a = load_file(str(single / "checkpoints" / "step-0000020" / "model.safetensors"))
