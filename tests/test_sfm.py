@@ -97,8 +97,8 @@ def test_database_import_and_mapping_recover_synthetic_cameras(tmp_path, noise, 
 
 @pytest.mark.parametrize("kind", ["incremental", "global"])
 def test_both_mappers_keep_a_given_calibration_as_given(tmp_path, kind):
-    """Known intrinsics (a calib.txt) are held fixed by both mappers' bundle adjustments. The global mapper's
-    own adjustment refined them by default: KITTI's given focal length came back 6.8 % off (session 13)."""
+    """Known intrinsics (a calib.txt) are held fixed by both mappers' bundle adjustments; the global mapper's
+    own adjustment would otherwise refine them (KITTI's given focal length comes back 6.8 % off)."""
     _, _, data = _synthetic(noise_px=0.5)
     k = np.array([[505.0, 0.0, 319.5], [0.0, 505.0, 239.5], [0.0, 0.0, 1.0]])  # 1 % long and no k1: held anyway
     camera = make_camera(640, 480, k)

@@ -124,10 +124,11 @@ def crop_resize(scene: SceneDict, hw: tuple[int, int], rng: np.random.Generator,
         k[0] *= sx
         k[1] *= sy
         ks.append(k)
+    depth = np.stack(depths)
     return {
         "images": np.stack(images),
-        "depth": np.stack(depths),
-        "valid": np.stack(valid) & (np.stack(depths) > 0),
+        "depth": depth,
+        "valid": np.stack(valid) & (depth > 0),
         "extrinsics": np.asarray(scene["cam_from_worlds"], dtype=np.float64),
         "intrinsics": np.stack(ks),
     }

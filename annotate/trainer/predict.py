@@ -17,10 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
 from annotate.trainer.model import pose_encoding
-from annotate.trainer.model.checkpoint import CheckpointError, to_release_keys
+from annotate.trainer.model.checkpoint import CheckpointError, read_state_dict, to_release_keys
 from annotate.trainer.model.vggt_omega import PRESETS, VGGTOmega, preset
 from stages.common.layout import Scene, write_scene
 from stages.ingest.media import probe, read_frames
@@ -53,7 +52,7 @@ def load_model(checkpoint: str | Path, device: str = "cpu") -> VGGTOmega:
         path = path / "model.safetensors"
     if not path.is_file():
         raise CheckpointError(f"no weights at {path}")
-    state = to_release_keys(load_file(str(path)) if path.suffix == ".safetensors" else _read_pt(path))
+    state = to_release_keys(read_state_dict(path))
     width = state["aggregator.camera_token"].shape[-1]
     depth = 1 + max(int(k.split(".")[2]) for k in state if k.startswith("aggregator.frame_blocks."))
     names = [n for n, c in PRESETS.items() if (c.embed_dim, c.depth) == (width, depth)]
@@ -62,12 +61,6 @@ def load_model(checkpoint: str | Path, device: str = "cpu") -> VGGTOmega:
     model = VGGTOmega(preset(names[0]))
     model.load_state_dict(state, strict=True)
     return model.to(device).eval()
-
-
-def _read_pt(path: Path) -> dict:
-    from annotate.trainer.model.checkpoint import read_state_dict
-
-    return read_state_dict(path)
 
 
 def model_size(h: int, w: int, area: int, patch: int = 16) -> tuple[int, int]:

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import load_file
 
-from annotate.trainer.batches import augment, frame_size
+from annotate.trainer.batches import SampleConfig, augment, frame_size
 from annotate.trainer.model import pose_encoding
 from annotate.trainer.optim import OptimConfig, make_optimizer
 from annotate.trainer.predict import load_model
@@ -107,8 +107,6 @@ def _view(frames: int, cfg: SelfSupConfig, rng: np.random.Generator) -> View:
 
 
 def _augmented(images: torch.Tensor, view: View, rng: np.random.Generator) -> torch.Tensor:
-    from annotate.trainer.batches import SampleConfig
-
     x = view.apply(images).clone()
     augment(x, torch.ones(x.shape[0], *x.shape[-2:], dtype=torch.bool), SampleConfig(), rng)
     if rng.random() < 0.5:  # blur, sigma 0.1-2 px
