@@ -154,7 +154,7 @@ def test_pipeline_through_the_driver(tmp_path: Path) -> None:
     from test_matches import run_stages
 
     synth_clip(tmp_path / "synth", "static-orbit", seed=0, n_frames=12, size=(160, 120))
-    ref = {"initialiser": "reference", "reference_root": str(tmp_path / "synth" / "gt"), "init": "feed-forward"}
+    ref = {"initialiser": "reference", "reference_root": str(tmp_path / "synth" / "gt"), "init": "always"}
     # poses are GT (no refinement); at 160x120 two-view poses are too coarse for the pair-consistency check
     sfm = {**ref, "intrinsics": "reference", "refine": False, "min_pair_consistency": 0.0}
     cfg = {"sfm": sfm, "mvs": FAST}

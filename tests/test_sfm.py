@@ -420,14 +420,16 @@ def test_reference_initialiser_matches_frames_and_scales_intrinsics(tmp_path):
         }
         for q, s in enumerate([2, 0, 7])
     ]
-    init = ReferenceInitialiser(tmp_path).initialise(str(tmp_path / "sources" / "fountain" / "images"), frames)
+    init = ReferenceInitialiser(tmp_path).initialise(
+        str(tmp_path / "sources" / "fountain" / "images"), frames, tmp_path
+    )
     assert init.known.tolist() == [True, True, False]
     assert np.allclose(init.cam_from_worlds[0], ref.cam_from_worlds[2])
     assert np.allclose(init.intrinsics[1], scale_intrinsics(ref.intrinsics[0], 0.5))
     assert init.intrinsics[1][0, 2] == pytest.approx((399.5 + 0.5) * 0.5 - 0.5)
     assert find_reference_scene(tmp_path / "fountain", "anything") == tmp_path / "fountain"
     with pytest.raises(InitialiserError, match="no reference scene"):
-        ReferenceInitialiser(tmp_path).initialise(str(tmp_path / "sources" / "other" / "clip.mp4"), frames)
+        ReferenceInitialiser(tmp_path).initialise(str(tmp_path / "sources" / "other" / "clip.mp4"), frames, tmp_path)
 
 
 def test_export_intrinsics_use_integer_pixel_centres():
@@ -550,7 +552,7 @@ def test_reference_intrinsics_and_poses_without_refinement_reproduce_the_referen
         "sfm": {
             "initialiser": "reference",
             "reference_root": str(synth / "gt"),
-            "init": "feed-forward",
+            "init": "always",
             "intrinsics": "reference",
             "refine": False,
         }

@@ -311,7 +311,7 @@ def test_synthetic_photo_collection_of_three_sizes_is_accurate(synth, tmp_path):
     assert max(rel) < 0.03
 
     # the initialiser slot with one camera per photo: GT poses and intrinsics given, points triangulated
-    ref = {"initialiser": "reference", "init": "feed-forward", "intrinsics": "reference"}
+    ref = {"initialiser": "reference", "init": "always", "intrinsics": "reference"}
     (row,) = run_case(tmp_path / "ff", photos, {"sfm": {**ref, "reference_root": str(tmp_path / "c" / "gt")}})["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert row["n_cameras"] == 12 and row["init"] == "feed-forward:reference"

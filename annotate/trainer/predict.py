@@ -42,25 +42,23 @@ class PredictConfig:
 def load_model(checkpoint: str | Path, device: str = "cpu") -> VGGTOmega:
     """A VGGT-Ω from a run folder of ``annotate train`` (its newest checkpoint), a checkpoint folder, a
     ``model.safetensors``, or a released ``.pt``; the preset is found from the weights' shapes."""
-    path = Path(checkpoint)
-    if path.is_dir() and (path / "checkpoints").is_dir():
-        done = sorted((path / "checkpoints").glob("step-*"), key=lambda p: int(p.name.split("-")[1]))
-        if not done:
-            raise CheckpointError(f"{path} is a training run without checkpoints")
-        path = done[-1]
-    if path.is_dir():
-        path = path / "model.safetensors"
-    if not path.is_file():
-        raise CheckpointError(f"no weights at {path}")
-    state = to_release_keys(read_state_dict(path))
+    from annotate.trainer.camera_predictor import weights_file
+
+    path = weights_file(Path(checkpoint))
+    return model_from_state(read_state_dict(path), str(path)).to(device).eval()
+
+
+def model_from_state(state: dict[str, torch.Tensor], source: str) -> VGGTOmega:
+    """The VGGT-Ω preset whose width and depth ``state`` has, with ``state`` loaded strictly."""
+    state = to_release_keys(state)
     width = state["aggregator.camera_token"].shape[-1]
     depth = 1 + max(int(k.split(".")[2]) for k in state if k.startswith("aggregator.frame_blocks."))
     names = [n for n, c in PRESETS.items() if (c.embed_dim, c.depth) == (width, depth)]
     if not names:
-        raise CheckpointError(f"{path}: no preset has width {width} and {depth} blocks")
+        raise CheckpointError(f"{source}: no preset has width {width} and {depth} blocks")
     model = VGGTOmega(preset(names[0]))
     model.load_state_dict(state, strict=True)
-    return model.to(device).eval()
+    return model
 
 
 def model_size(h: int, w: int, area: int, patch: int = 16) -> tuple[int, int]:

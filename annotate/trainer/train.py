@@ -26,12 +26,13 @@ from typing import Any, Literal
 import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
-from torch import nn
+from torch import Tensor, nn
 from tqdm import tqdm
 
 from annotate.trainer.batches import BatchMaker, SampleConfig
 from annotate.trainer.geometry import normalise_targets
 from annotate.trainer.losses import LossConfig, training_loss
+from annotate.trainer.model.pose_encoding import encode
 from annotate.trainer.model.vggt_omega import VGGTOmega, preset
 from annotate.trainer.optim import OptimConfig, lr_factor, make_optimizer
 
@@ -54,6 +55,11 @@ class TrainConfig:
     """Activation checkpointing of the encoder and aggregator."""
     init_from: str | None = None
     """A checkpoint (ours or a released VGGT-Ω file) to start from instead of a random model."""
+    prior_init: bool = True
+    """A random model's camera output starts at the data's prior (identity rotation, no translation, the
+    median FoV of ``prior_samples`` training samples) instead of at an arbitrary camera."""
+    prior_samples: int = 32
+    """Training samples whose median FoV is the prior."""
     checkpoint_every: int = 100
     """Steps between checkpoints (the last step always writes one)."""
     keep_checkpoints: int = 2
@@ -71,6 +77,28 @@ class TrainConfig:
     """Optimizer and schedule."""
     loss: LossConfig = field(default_factory=LossConfig)
     """Loss weights."""
+
+
+PRIOR_STEP = 2**32 - 1  # a step no run reaches, so the prior's samples are not the first batches'
+
+
+def set_camera_prior(model: VGGTOmega, maker: BatchMaker, samples: int, weight_scale: float = 0.1) -> Tensor:
+    """Bias the camera branch's last layer to the encoding ``[0, 0, 0, 0, 0, 0, 1, fov_h, fov_w]`` (identity,
+    median FoVs in radians of ``samples`` training samples) and shrink its weights by ``weight_scale`` so a
+    random model predicts the prior; returns the median ``[fov_h, fov_w]``."""
+    fovs = []
+    for i in range(samples):
+        s = maker.sample(PRIOR_STEP, i)
+        fovs.append(encode(s["extrinsics"], s["intrinsics"], tuple(s["images"].shape[-2:]))[:, 7:])
+    fov = torch.cat(fovs).median(dim=0).values
+    last = model.camera_head.camera_branch[-1]
+    prior = torch.zeros(9)
+    prior[6] = 1.0
+    prior[7:] = (fov - model.camera_head.fov_offset).clamp_min(0.0)
+    with torch.no_grad():
+        last.weight.mul_(weight_scale)
+        last.bias.copy_(prior)
+    return fov
 
 
 def _world() -> tuple[int, int]:
@@ -218,6 +246,8 @@ def train(cfg: TrainConfig, roots: Sequence[tuple[str | Path, float]], run: str 
     model = VGGTOmega(preset(cfg.preset, checkpointing=cfg.checkpointing))
     if cfg.init_from:
         model.load_weights(cfg.init_from)
+    elif cfg.prior_init and not (resume and checkpoints(run)):
+        set_camera_prior(model, BatchMaker(roots, cfg.sample, seed=cfg.seed), cfg.prior_samples)
     found = checkpoints(run) if resume else []
     if not resume and checkpoints(run):
         raise ValueError(f"{run} already holds checkpoints: pass --resume to continue it, or choose a new --out")

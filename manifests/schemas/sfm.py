@@ -9,9 +9,16 @@ from manifests.schema import register_schema
 SFM = register_schema(
     "sfm",
     [
-        pa.field("mapper", pa.string()),  # "incremental" | "global" | "reference" (poses given)
+        pa.field("mapper", pa.string()),  # "incremental" | "global" | "two-view" | "initialiser" (seeded cameras)
         pa.field("init", pa.string()),  # "essential" | "feed-forward:<backend>"
+        pa.field("init_reason", pa.string()),  # why the initialiser ran: always | few_inliers | mapper_failed |
+        # focal_unobservable (null: it did not)
         pa.field("intrinsics_source", pa.string()),  # "estimated" | "input" (the input's calibration) | "reference"
+        pa.field("focal_source", pa.string()),  # estimated | input | reference | initialiser (its prior, held)
+        pa.field("focal_prior_px", pa.float64()),  # the initialiser's focal length the model started from
+        pa.field("initialiser_rotation_deg", pa.float64()),  # largest relative-rotation change from the
+        # initialiser's cameras to the model
+        pa.field("initialiser_focal_change", pa.float64()),  # |focal / prior - 1| under initialiser_focal_bound
         pa.field("n_cameras", pa.int64()),  # 1: one shared camera; n_frames: one per frame (a photo collection)
         pa.field("n_frames", pa.int64()),
         pa.field("n_registered", pa.int64()),

@@ -81,6 +81,8 @@ class Thresholds:
     max_direction_uncertainty_deg: float | None = 1.0
     min_witness_coverage: float | None = 0.0
     max_focal_uncertainty_pct: float | None = 3.0
+    max_initialiser_rotation_deg: float | None = 5.0
+    max_initialiser_focal_change: float | None = None
 
 
 def cam_from_world(image: pycolmap.Image) -> np.ndarray:
@@ -406,6 +408,24 @@ def homography_ratio(two_view: Sequence[dict]) -> float:
     return float(np.median(h)) if h else 0.0
 
 
+def rotation_change_deg(
+    cam_from_worlds: np.ndarray, known: np.ndarray, rec: pycolmap.Reconstruction, image_ids: Sequence[int]
+) -> float:
+    """Largest angle, degrees, between a frame pair's relative rotation in ``cam_from_worlds`` ``(N, 3, 4)``
+    (frames flagged ``known``) and in ``rec`` (image ids ``image_ids`` in frame order), over the pairs
+    registered in both; 0 with fewer than two such frames."""
+    reg = set(rec.reg_image_ids())
+    both = [q for q in range(len(image_ids)) if known[q] and int(image_ids[q]) in reg]
+    given = {q: cam_from_worlds[q][:, :3] for q in both}
+    model = {q: cam_from_world(rec.images[int(image_ids[q])])[:, :3] for q in both}
+    worst = 0.0
+    for a, i in enumerate(both):
+        for j in both[a + 1 :]:
+            d = (given[i] @ given[j].T) @ (model[i] @ model[j].T).T
+            worst = max(worst, float(rotation_angle_deg(d)))
+    return worst
+
+
 def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float] | None:
     """The first failed check as (name, value), in a fixed order, or None when all pass."""
     rules = [
@@ -419,6 +439,8 @@ def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float]
         ("rotation_uncertainty_deg", None, th.max_rotation_uncertainty_deg),
         ("direction_uncertainty_deg", None, th.max_direction_uncertainty_deg),
         ("mapper_agreement", th.min_mapper_agreement, None),
+        ("initialiser_rotation_deg", None, th.max_initialiser_rotation_deg),
+        ("initialiser_focal_change", None, th.max_initialiser_focal_change),
         ("witness_coverage", th.min_witness_coverage, None),
         ("focal_sensitivity", th.min_focal_sensitivity, None),
         ("focal_uncertainty_pct", None, th.max_focal_uncertainty_pct),

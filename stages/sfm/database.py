@@ -29,17 +29,23 @@ _BAD_CONFIGS = (pycolmap.TwoViewGeometryConfiguration.UNDEFINED, pycolmap.TwoVie
 
 
 def make_camera(
-    width: int, height: int, k: np.ndarray | None = None, model: str = "SIMPLE_RADIAL", focal_factor: float = 1.2
+    width: int,
+    height: int,
+    k: np.ndarray | None = None,
+    model: str = "SIMPLE_RADIAL",
+    focal_factor: float = 1.2,
+    focal: float | None = None,
 ) -> pycolmap.Camera:
     """The clip's shared camera. ``k``: known (3, 3) intrinsics in OUR convention (pixel centres at integers) ->
     PINHOLE with COLMAP's +0.5 principal point and a prior focal length; None -> ``model`` with focal
-    ``focal_factor * max(width, height)`` and the principal point at the image centre."""
+    ``focal`` pixels (default ``focal_factor * max(width, height)``) and the principal point at the image
+    centre."""
     if k is not None:
         params = [k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5]
         cam = pycolmap.Camera(model="PINHOLE", width=width, height=height, params=params)
         cam.has_prior_focal_length = True
         return cam
-    f = focal_factor * max(width, height)
+    f = focal if focal is not None else focal_factor * max(width, height)
     params = {
         "SIMPLE_PINHOLE": [f, width / 2, height / 2],
         "PINHOLE": [f, f, width / 2, height / 2],

@@ -33,9 +33,9 @@ from stages.registry import register
 from stages.sfm import checks as chk
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
-from stages.sfm.init import Initialisation, InitialiserError, make_initialiser
-from stages.sfm.keyframes import KeyframeParams, select_keyframes
-from stages.sfm.mapper import MapperParams, MapperRun, check_calibration_kept, run_mapper
+from stages.sfm.init import Initialisation, InitialiserError, InitialiserSettings, InitNoise, make_initialiser
+from stages.sfm.keyframes import KeyframeParams, register_remaining, select_keyframes
+from stages.sfm.mapper import MapperParams, MapperRun, check_calibration_kept, incremental_options, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
 from stages.sfm.two_view import two_view_initialisation
@@ -57,10 +57,19 @@ class Config(StageConfig):
         "auto"  #: auto: one shared camera when all frames have one size (a video), else one per frame
     )
     refine_principal_point: bool = False  #: principal point stays at the image centre unless true
-    init: Literal["auto", "essential", "feed-forward"] = (
-        "auto"  #: auto: initialiser when essential RANSAC or the mapper fails
+    init: Literal["auto", "essential", "always"] = (
+        "auto"  #: auto: the initialiser where essential RANSAC, the mappers or the focal length fail; always
     )
-    initialiser: Literal["none", "reference"] = "none"  #: initialiser backend
+    initialiser: Literal["none", "reference", "vggt"] = "none"  #: initialiser backend (stages.sfm.init)
+    initialiser_weights: str | None = None  #: vggt: VGGT-1B model.pt, a VGGT-Ω checkpoint or a train run
+    initialiser_device: str = "cpu"  #: vggt: torch device (cpu, cuda, cuda:N, auto)
+    initialiser_max_frames: int = 24  #: vggt: frames per forward pass; the rest register against the model
+    initialiser_pixel_area: int = 518 * 392  #: vggt: a VGGT-Ω's input pixels per frame (VGGT takes width 518)
+    initialiser_focal_bound: float = 0.0  #: unobservable focal: share BA may move the initialiser's (0: held)
+    max_initialiser_rotation_deg: float = 5.0  #: check: largest change of a relative rotation from the
+    #: initialiser's cameras to the refined model, degrees; more means the initialiser was wrong
+    reference_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: reference initialiser: focal %, rotation
+    #: degrees and translation-direction degrees of noise on its cameras, a stand-in for a network's errors
     reference_root: str | None = None  #: unified-layout scene root for the reference initialiser / intrinsics
     intrinsics: Literal["auto", "estimate", "reference"] = (
         "auto"  #: auto: the input's calibration (ingest) when it comes with one, else estimated; estimate:
@@ -121,8 +130,23 @@ class Config(StageConfig):
             raise ConfigError("sfm.num_threads must be >= 1 (it is also the task's cpus request)")
         if self.intrinsics == "reference" and not self.reference_root:
             raise ConfigError("sfm.intrinsics = 'reference' needs sfm.reference_root")
-        if self.init == "feed-forward" and self.initialiser == "none":
-            raise ConfigError("sfm.init = 'feed-forward' needs sfm.initialiser")
+        if self.init == "always" and self.initialiser == "none":
+            raise ConfigError("sfm.init = 'always' needs sfm.initialiser")
+        if self.initialiser == "vggt" and not self.initialiser_weights:
+            raise ConfigError("sfm.initialiser = 'vggt' needs sfm.initialiser_weights (a local weights file)")
+        if self.initialiser_max_frames < 2:
+            raise ConfigError("sfm.initialiser_max_frames must be >= 2")
+
+    def initialiser_settings(self) -> InitialiserSettings:
+        return InitialiserSettings(
+            self.initialiser,
+            self.reference_root,
+            InitNoise(*self.reference_noise, seed=self.seed),
+            self.initialiser_weights,
+            self.initialiser_device,
+            self.initialiser_max_frames,
+            self.initialiser_pixel_area,
+        )
 
     def thresholds(self) -> chk.Thresholds:
         return chk.Thresholds(
@@ -140,6 +164,7 @@ class Config(StageConfig):
             max_direction_uncertainty_deg=self.max_direction_uncertainty_deg,
             min_witness_coverage=self.min_witness_coverage,
             max_focal_uncertainty_pct=self.max_focal_uncertainty_pct,
+            max_initialiser_rotation_deg=self.max_initialiser_rotation_deg,
         )
 
 
@@ -171,6 +196,36 @@ _HINTS = {
     "focal_sensitivity": _FOCAL,
     "focal_uncertainty_pct": _FOCAL,
 }
+
+
+#: Checks that fail when the frames do not determine the focal length (an arbitrary focal can also leave the
+#: FoV bounds); with an initialiser, its focal length becomes the prior.
+FOCAL_CHECKS = ("focal_sensitivity", "focal_uncertainty_pct", "fov_deg")
+
+
+def _init_reason(failed_check: str, focal_estimated: bool) -> str | None:
+    """Why an initialiser gets a clip whose essential-matrix model failed ``failed_check`` (None: it does not)."""
+    if failed_check == "registered_ratio":
+        return "mapper_failed"
+    if focal_estimated and failed_check in FOCAL_CHECKS:
+        return "focal_unobservable"
+    return None
+
+
+def prior_cameras(
+    init: Initialisation, sizes: list[tuple[int, int]], per_frame: bool, model: str
+) -> list[pycolmap.Camera]:
+    """Cameras of ``model`` with the initialiser's focal lengths (the mean of fx and fy, pixels): one per frame
+    (frames it does not know take the median), or one shared with the median over its known frames."""
+    focals = (init.intrinsics[:, 0, 0] + init.intrinsics[:, 1, 1]) / 2
+    median = float(np.median(focals[init.known]))
+    if not per_frame:
+        w, h = sizes[0]
+        return [make_camera(w, h, None, model, focal=median)]
+    return [
+        make_camera(w, h, None, model, focal=float(focals[q]) if init.known[q] else median)
+        for q, (w, h) in enumerate(sizes)
+    ]
 
 
 def clip_cameras(
@@ -208,6 +263,7 @@ class _Attempt:
     values: dict[str, float]
     failure: tuple[str, float] | None
     n_keyframes: int | None = None  #: keyframes the model was first mapped on (None: every frame)
+    focal_prior_px: float | None = None  #: the initialiser's focal length the model started from, pixels
 
     def is_witness(self, th: chk.Thresholds, n_frames: int) -> bool:
         """A model that can cross-check another: it exists, fails no check that describes a wrong model
@@ -229,7 +285,7 @@ class _Attempt:
 @register
 class SfmStage(Stage):
     name = "sfm"
-    version = 17
+    version = 18
     requires = ("matches",)
     optional = ("masks",)
     Config = Config
@@ -284,20 +340,18 @@ class SfmStage(Stage):
                 homography_ratio=h_ratio,
                 checks=json.dumps({"homography_ratio": h_ratio}),
             )
-        initialiser = make_initialiser(
-            cfg.initialiser if cfg.intrinsics != "reference" or cfg.initialiser != "none" else "reference",
-            cfg.reference_root,
-        )
+        initialiser = make_initialiser(cfg.initialiser_settings())
         init: Initialisation | None = None
-        if initialiser is not None and (cfg.intrinsics == "reference" or cfg.init == "feed-forward"):
-            init = initialiser.initialise(clip.source, frames)
         known_k, source = None, "estimated"
-        if cfg.intrinsics == "reference":
-            assert init is not None
+        if cfg.intrinsics == "reference":  # known intrinsics from the reference scene, whatever the initialiser
+            reference = make_initialiser(replace(cfg.initialiser_settings(), backend="reference", noise=None))
+            assert reference is not None
+            given_k = reference.initialise(clip.source, frames, ingest_dir / "frames")
             known_k, source = (
-                [k if ok else None for k, ok in zip(init.intrinsics, init.known, strict=True)],
+                [k if ok else None for k, ok in zip(given_k.intrinsics, given_k.known, strict=True)],
                 "reference",
             )
+            init = given_k if cfg.initialiser == "reference" and cfg.reference_noise == (0.0, 0.0, 0.0) else None
         elif cfg.intrinsics == "auto" and input_k is not None:
             known_k, source = input_k, "input"
         focal_estimated = known_k is None
@@ -321,9 +375,12 @@ class SfmStage(Stage):
         )
         keyframes = self._keyframes(data)
         t = time.perf_counter()
-        use_ff = cfg.init == "feed-forward" or (
-            cfg.init == "auto" and cfg.initialiser != "none" and best_inliers < cfg.init_min_inliers
-        )
+        init_reason = None
+        if cfg.initialiser != "none" and cfg.init == "always":
+            init_reason = "always"
+        elif cfg.initialiser != "none" and cfg.init == "auto" and best_inliers < cfg.init_min_inliers:
+            init_reason = "few_inliers"  # the paper's trigger: essential-matrix RANSAC finds too few inliers
+        use_ff = init_reason is not None
         frames_dir = ingest_dir / "frames"
         # Movers the masks missed can bend the camera path while every other check passes (the lossless
         # dynamic-people render: AUC@3 39.5, rotations right, translation directions 5-45 deg off): with
@@ -410,19 +467,35 @@ class SfmStage(Stage):
                     best.values["mapper_agreement"] = 0.0
                 best.failure = chk.first_failure(best.values, th)
         if best is not None and best.failure is not None and cfg.init == "auto" and cfg.initialiser != "none":
-            use_ff = True
+            init_reason = _init_reason(best.failure[0], focal_estimated)
+            use_ff = init_reason is not None
+        focal_source = "estimated" if focal_estimated else source
         if use_ff:
-            assert initialiser is not None
-            init = init or initialiser.initialise(clip.source, frames)
-            rec = reconstruct_from_poses(
-                init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
+            assert initialiser is not None and init_reason is not None
+            init = init or initialiser.initialise(clip.source, frames, frames_dir)
+            best, focal_source = self._initialised(
+                init,
+                init_reason,
+                cameras,
+                frame_sizes,
+                per_frame,
+                focal_estimated,
+                data,
+                image_ids,
+                db,
+                frames_dir,
+                params,
+                log_path,
             )
-            best = attempt("reference-poses", MapperRun([rec]), f"feed-forward:{init.backend}")
+            focal_source = focal_source or source
         assert best is not None
         rec = best.rec
         columns: dict[str, Any] = {
             "mapper": best.mapper,
             "init": best.init,
+            "init_reason": init_reason if use_ff else None,
+            "focal_source": focal_source,
+            "focal_prior_px": best.focal_prior_px,
             "n_frames": n,
             "n_models": best.n_models,
             "n_keyframes": best.n_keyframes,
@@ -462,6 +535,94 @@ class SfmStage(Stage):
                 **columns,
             )
         return StageResult(columns=columns)
+
+    def _initialised(
+        self,
+        init: Initialisation,
+        reason: str,
+        cameras: list[pycolmap.Camera],
+        sizes: list[tuple[int, int]],
+        per_frame: bool,
+        focal_estimated: bool,
+        data: MatchesData,
+        image_ids: list[int],
+        db: Path,
+        frames_dir: Path,
+        params: MapperParams,
+        log_path: Path,
+    ) -> tuple[_Attempt, str | None]:
+        """The model seeded by the initialiser's cameras ``init`` (poses; and where the clip's intrinsics are not
+        known, focal lengths), then the same refinement and checks as any model. Its focal length is refined
+        when the frames determine it, held (or moved within ``initialiser_focal_bound``) when they do not.
+        Returns the attempt and the focal length's source (None: the known intrinsics)."""
+        cfg = self.config
+        if not focal_estimated:
+            return self._seeded(init, cameras, params, False, cameras, data, image_ids, db, frames_dir, log_path), None
+        prior = prior_cameras(init, sizes, per_frame, cfg.camera_model)
+        f_prior = float(np.median([chk.mean_focal(c) for c in prior]))
+        if reason != "focal_unobservable":
+            att = self._seeded(init, prior, params, True, None, data, image_ids, db, frames_dir, log_path)
+            att.focal_prior_px = f_prior
+            if att.failure is None or att.failure[0] not in FOCAL_CHECKS:
+                return att, "estimated"
+        # the frames do not determine the focal length: the initialiser's is the label
+        if cfg.initialiser_focal_bound > 0:
+            att = self._seeded(init, prior, params, True, None, data, image_ids, db, frames_dir, log_path)
+            for name in ("focal_sensitivity", "focal_uncertainty_pct"):
+                att.values.pop(name, None)
+            if att.rec is not None:
+                cams = chk.registered_cameras(att.rec)
+                att.values["initialiser_focal_change"] = abs(np.median([chk.mean_focal(c) for c in cams]) / f_prior - 1)
+            th = replace(cfg.thresholds(), max_initialiser_focal_change=cfg.initialiser_focal_bound)
+            att.failure = chk.first_failure(att.values, th) if att.rec is not None else att.failure
+        else:
+            held = replace(params, refine_intrinsics=False)
+            att = self._seeded(init, prior, held, False, prior, data, image_ids, db, frames_dir, log_path)
+        att.focal_prior_px = f_prior
+        return att, "initialiser"
+
+    def _seeded(
+        self,
+        init: Initialisation,
+        cameras: list[pycolmap.Camera],
+        params: MapperParams,
+        focal_estimated: bool,
+        given: list[pycolmap.Camera] | None,
+        data: MatchesData,
+        image_ids: list[int],
+        db: Path,
+        frames_dir: Path,
+        log_path: Path,
+    ) -> _Attempt:
+        """Triangulate the initialiser's known frames with ``cameras``, register the others against that model,
+        refine and measure; the relative rotations must stay near the initialiser's."""
+        cfg = self.config
+        rec = reconstruct_from_poses(
+            init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
+        )
+        if cfg.refine and not init.known.all() and rec.num_reg_images() >= 2:
+            with colmap_log(log_path):
+                try:
+                    register_remaining(db, rec, incremental_options(params))
+                except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError; registered_ratio rejects
+                    log.info("registering the frames the initialiser left out failed: %s", exc)
+        att = self._attempt(
+            "initialiser",
+            [rec],
+            len(data.frames),
+            image_ids,
+            data,
+            focal_estimated,
+            log_path,
+            f"feed-forward:{init.backend}",
+            given,
+        )
+        if att.rec is not None and cfg.refine:
+            att.values["initialiser_rotation_deg"] = chk.rotation_change_deg(
+                init.cam_from_worlds, init.known, att.rec, image_ids
+            )
+            att.failure = chk.first_failure(att.values, cfg.thresholds())
+        return att
 
     def _keyframes(self, data: MatchesData) -> list[str] | None:
         """Names of the frames the incremental mapper maps first (a video only), or None for every frame."""
