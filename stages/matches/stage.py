@@ -59,12 +59,14 @@ class Config(StageConfig):
     klt_max_corners: int = 1000  #: KLT corners kept per frame
     klt_min_distance: int = 10  #: pixels between KLT corners
     klt_fb_threshold: float = 1.0  #: forward-backward round-trip error (px) above which a KLT track ends
-    klt_anchor_threshold: float = 0.5  #: largest re-alignment (px) of a KLT point against its track's first frame
-    #: (drift correction; a larger correction ends the track; 0 = off)
+    #: largest re-alignment (px) of a KLT point against its track's first frame; a larger correction ends the
+    #: track, because frame-to-frame tracking drifts (0 = off)
+    klt_anchor_threshold: float = 0.5
     verify_max_error: float = 1.5  #: epipolar threshold of the USAC fundamental matrix, pixels
     verify_min_inliers: int = 20  #: a pair with fewer inliers is dropped
-    verify_mode: Literal["joint", "anchored"] = "joint"  #: joint: one F for all backends' matches; anchored: descriptor
-    #: matches fix F and tracker matches must agree with it
+    #: joint: one F for all backends' matches; anchored: descriptor matches fix F and tracker matches must agree
+    #: with it
+    verify_mode: Literal["joint", "anchored"] = "joint"
     use_masks: bool = True  #: drop keypoints inside the masks stage's movable-object masks when present
     mask_dilate: int = 4  #: grow masks by this many pixels before dropping keypoints
     lightglue_features: Literal["disk", "sift"] = "disk"  #: features LightGlue matches

@@ -50,15 +50,14 @@ class PatchMatchOptions:
     fine_iterations: int = 1  #: red-black sweeps on the full-resolution level
     geom_passes: int = 1  #: geometric-consistency passes after the photometric one (0 = none)
     geom_iterations: int = 1  #: sweeps per geometric pass
-    fine_random_planes: bool = False  #: random-plane candidates also on the full-resolution level and the geometric
-    #: passes (measured on static-orbit: 0.6 % of pixels take one there, for 1/7 of the sweep's cost)
+    #: random-plane candidates also on the full-resolution level and the geometric passes (few pixels take one
+    #: there, at a seventh of the sweep's cost: docs/benchmarks.md)
+    fine_random_planes: bool = False
     top_k: int = 2  #: views averaged in the multi-view cost (the k lowest per-view costs)
     max_cost: float = 0.3  #: final aggregated cost above which a pixel gets no depth
-    max_cost_one_source: float = 0.08  #: the same for a frame with a single source view (a stereo pair): one
-    #: view's cost is weaker evidence than the best k of several. Consistency output, 0.3 -> 0.08: Middlebury
-    #: motorcycle through the whole pipeline delta<1.25 99.1 -> 99.8 %, AbsRel 0.012 -> 0.0045 (valid 72 ->
-    #: 45 %), with its GT cameras 99.41 -> 99.95 % (69 -> 37 %); three calibrated static-orbit pairs
-    #: 96.6-99.6 -> 99.3-99.99 % (38-50 -> 21-25 %). 0.15 left one of those pairs at 98.6 %.
+    #: the same for a frame with a single source view (a stereo pair): one view's cost is weaker evidence than
+    #: the best k of several (docs/benchmarks.md, "Measurements behind settings")
+    max_cost_one_source: float = 0.08
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
     seed: int = 0  #: random seed (results are deterministic per device)

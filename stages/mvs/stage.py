@@ -50,7 +50,7 @@ class Config(StageConfig):
 
     backend: Literal["patchmatch", "colmap"] = "patchmatch"  #: MVS implementation
     device: str = "auto"  #: patchmatch torch device: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
-    threads: int = 1  #: torch CPU threads (0 = the stage's cpus resource); 1 was fastest on 2 shared cores
+    threads: int = 1  #: torch CPU threads (0 = the stage's cpus resource); 1: clips run in parallel instead
     num_sources: int = 4  #: source views per frame
     levels: int = 2  #: pyramid levels (1 = full resolution only)
     coarse_iterations: int = 4  #: red-black sweeps per coarse level
@@ -64,13 +64,15 @@ class Config(StageConfig):
     sigma_spatial: float = 4.0  #: bilateral spatial sigma, pixels
     top_k: int = 2  #: per-pixel views averaged in the cost (the best k)
     max_cost: float = 0.3  #: pixels whose final cost exceeds this get no depth (cost = 1 - NCC + geometric term)
-    max_cost_one_source: float = 0.08  #: the same for frames with one source view (a stereo pair; patchmatch)
+    #: the same for frames with one source view (a stereo pair; patchmatch): one view's NCC is weaker evidence
+    #: than the best k of several
+    max_cost_one_source: float = 0.08
     depth_min: float = 0.0  #: z-depth search range, scene units (0 = from sparse points / cameras)
     depth_max: float = 0.0  #: (0 = from sparse points / cameras)
     min_triangulation_angle: float = 0.5  #: cameras-only depth range: farthest depth, degrees
     max_triangulation_angle: float = 60.0  #: cameras-only depth range: nearest depth, degrees
     seed: int = 0  #: random seed of the hypotheses
-    compile: bool = False  #: torch.compile the patchmatch cost (slower than eager on CPU here: 4.5 vs 2.75 s/frame)
+    compile: bool = False  #: torch.compile the patchmatch cost (slower than eager on CPU: docs/benchmarks.md)
     colmap_geom_consistency: bool = True  #: colmap backend: geometric-consistency pass
     colmap_window_radius: int = 5  #: colmap backend: patch half size
     colmap_iterations: int = 5  #: colmap backend: sweeps

@@ -84,9 +84,8 @@ class Config(StageConfig):
     overlay_max_std: float = 8.0  #: ... and its grey value varies by at most this std (0-255) over them
     overlay_max_fraction: float = 0.02  #: heavy overlay: static-edge boxes cover at least this share of the image
     # --- heuristic: step 2 (REJECT_SOFT)
-    stationary_max_motion: float = (
-        0.01  #: stationary camera: median point displacement below this share of the diagonal
-    )
+    #: stationary camera: median point displacement below this share of the diagonal (no baseline, no depth)
+    stationary_max_motion: float = 0.01
     parallax_min: float = 0.0035  #: rotation/zoom only: p80 best-homography residual below this share of the diagonal
     parallax_span: int = 8  #: frames tracked from each anchor
     parallax_anchors: int = 6  #: anchor frames per clip

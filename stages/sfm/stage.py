@@ -1,8 +1,8 @@
 """The ``sfm`` stage: our verified correspondences into a COLMAP database, pycolmap's incremental (default) or
 global mapper with one shared camera per clip (one per frame for a photo collection whose frames differ in
 size). On a long video the incremental mapper maps keyframes first and registers the frames between them
-(:mod:`stages.sfm.keyframes`). Optional initialisation from an initialiser (reference scene; a feed-forward
-network later); two-frame clips (a stereo pair) from their essential matrix instead (:mod:`stages.sfm.two_view`;
+(:mod:`stages.sfm.keyframes`). Optional initialisation from an initialiser (:mod:`stages.sfm.init`);
+two-frame clips (a stereo pair) from their essential matrix instead (:mod:`stages.sfm.two_view`;
 COLMAP's mappers keep no two-frame model); a robust final refinement of every model (:mod:`stages.sfm.refine`),
 heuristic checks, and the registered frames exported as a unified-layout scene.
 
@@ -49,70 +49,77 @@ class Config(StageConfig):
 
     mapper: Literal["incremental", "global"] = "incremental"  #: pycolmap mapper
     fallback_mapper: Literal["none", "incremental", "global"] = "global"  #: tried when the first registers too few
-    camera_model: Literal["SIMPLE_RADIAL", "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE"] = (
-        "SIMPLE_RADIAL"  #: estimated camera
-    )
+    #: camera model of estimated intrinsics (given intrinsics are PINHOLE)
+    camera_model: Literal["SIMPLE_RADIAL", "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE"] = "SIMPLE_RADIAL"
     focal_prior_factor: float = 1.2  #: initial focal length = factor * longer image side (no prior)
-    cameras: Literal["auto", "shared", "per-frame"] = (
-        "auto"  #: auto: one shared camera when all frames have one size (a video), else one per frame
-    )
+    #: auto: one shared camera when all frames have one size (a video), else one per frame
+    cameras: Literal["auto", "shared", "per-frame"] = "auto"
     refine_principal_point: bool = False  #: principal point stays at the image centre unless true
-    init: Literal["auto", "essential", "feed-forward"] = (
-        "auto"  #: auto: initialiser when essential RANSAC or the mapper fails
-    )
+    #: auto: the initialiser when essential RANSAC or the mapper fails; feed-forward: always the initialiser
+    init: Literal["auto", "essential", "feed-forward"] = "auto"
     initialiser: Literal["none", "reference"] = "none"  #: initialiser backend
     reference_root: str | None = None  #: unified-layout scene root for the reference initialiser / intrinsics
-    intrinsics: Literal["auto", "estimate", "reference"] = (
-        "auto"  #: auto: the input's calibration (ingest) when it comes with one, else estimated; estimate:
-    )
-    #: always estimated; reference: known intrinsics from reference_root
+    #: auto: the input's calibration (ingest) when it comes with one, else estimated; estimate: always
+    #: estimated; reference: known intrinsics from reference_root
+    intrinsics: Literal["auto", "estimate", "reference"] = "auto"
     refine: bool = True  #: bundle-adjust initialiser poses (false keeps them, e.g. GT poses)
     init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
     min_pair_inliers: int = 15  #: a verified pair with fewer matches does not reach the mapper
-    two_view: Literal["matches", "colmap"] = "matches"  #: two-view geometries: the matches stage's, or COLMAP's
-    #: geometric verification run again (database module doc)
+    #: two-view geometries: the matches stage's, or COLMAP's geometric verification run again
+    #: (stages.sfm.database)
+    two_view: Literal["matches", "colmap"] = "matches"
     init_min_tri_angle: float = 8.0  #: incremental mapper: initial-pair triangulation angle, degrees
     init_max_forward_motion: float = 1.0  #: incremental mapper: initial pair's largest forward share of baseline
     global_ba_growth: float = 1.4  #: incremental mapper: model growth (frames, points) between global BAs
     ba_skip_redundant_points: bool = True  #: incremental mapper: global BAs skip redundant 3D points
-    keyframes: bool = True  #: incremental mapper on a video: map keyframes, then register the frames between
-    #: them (stages.sfm.keyframes)
+    #: incremental mapper on a video: map keyframes, then register the frames between them
+    #: (stages.sfm.keyframes)
+    keyframes: bool = True
     keyframe_min_frames: int = 10  #: keyframes: shorter clips are mapped whole
     keyframe_max_gap: int = 4  #: keyframes: most frames from one keyframe to the next
     keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
     keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
-    keyframe_max_share: float = 0.9  #: keyframes: when more of the frames qualify, the clip is mapped whole
+    #: keyframes: when a larger share of the frames qualifies, the clip is mapped whole (the saving is small)
+    keyframe_max_share: float = 0.9
     num_threads: int = 2  #: COLMAP threads (and the task's cpus; 1 gives bit-reproducible models)
     seed: int = 0  #: RANSAC / mapper seed
     refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
     refine_filter_factor: float = 6.0  #: refinement: drop observations beyond this many median errors
     refine_loss_factor: float = 3.0  #: refinement: Cauchy loss scale, in median errors
     refine_min_filter_px: float = 0.5  #: refinement: never drop observations within this many pixels
-    min_registered_ratio: float = 0.995  #: check: registered / frames
-    min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees
-    max_fov_deg: float = 120.0  #: check
-    max_distortion_ratio: float = 0.1  #: check: corner radial displacement / corner radius
-    max_homography_ratio: float = 0.95  #: check (before mapping): median H/F inlier ratio; ~1 = rotation only
-    min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle over points, degrees
-    max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels
-    min_pair_consistency: float = 0.8  #: check: share of witness pairs whose matches the model explains
+    min_registered_ratio: float = 0.995  #: check: registered / frames, the paper's bar for a complete clip
+    min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees; the paper's plausible range
+    max_fov_deg: float = 120.0  #: check: upper end of that range, degrees
+    max_distortion_ratio: float = 0.1  #: check: corner radial displacement / corner radius; the paper's bar
+    #: check (before mapping): median H/F inlier ratio of the verified pairs; ~1 is pure rotation, no depth
+    max_homography_ratio: float = 0.95
+    min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle, degrees; less gives no depth
+    max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels; a model that misfits its data
+    #: check: share of witness pairs whose matches the model explains; a wrong model disagrees with its pairs
+    min_pair_consistency: float = 0.8
     pair_max_h_ratio: float = 0.85  #: pair consistency: pairs with a higher H/F inlier ratio are no witnesses
-    pair_min_explained_share: float = 0.85  #: pair consistency: a pair agrees when the model's relative pose
-    #: explains this share of the matches its own essential matrix explains
+    #: pair consistency: a pair agrees when the model's relative pose explains this share of the matches its
+    #: own essential matrix explains
+    pair_min_explained_share: float = 0.85
     movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
-    min_focal_sensitivity: float = 1.1  #: check: error rise when the focal length is 25 % off (estimated focal)
+    #: check (estimated focal): error rise when the focal length is 25 % off; ~1 means it is not determined
+    min_focal_sensitivity: float = 1.1
     cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
-    min_mapper_agreement: float = 0.9  #: check: share of frame pairs whose poses agree (5 deg) across the mappers
-    min_witness_coverage: float = 0.0  #: check: share of the model's frames the cross-checking mapper registered
-    #: too (a frame it lacks is unconfirmed); off (0) by default: on static-wide seeds 1, 3 and 4 the incremental
-    #: witness registers 4-6 of the 8 frames of right models (AUC@3 100), and 0.95 rejected all three
-    max_rotation_uncertainty_deg: float = 1.0  #: check: largest predicted RMS rotation error of a frame (BA
-    #: covariance, stages.sfm.uncertainty), degrees
-    max_direction_uncertainty_deg: float = 1.0  #: check: largest predicted RMS translation-direction error of a
-    #: frame, degrees
-    max_focal_uncertainty_pct: float = 3.0  #: check: largest predicted RMS error of an estimated focal length
-    #: (BA covariance), percent; a focal length off by e stretches depth by about e, and 3 % is the depth
-    #: error budget of the dense stages (AbsRel <= 0.03)
+    #: check: share of frame pairs whose poses agree (5 deg) across the mappers; they fail in different ways
+    min_mapper_agreement: float = 0.9
+    #: check: share of the model's frames the cross-checking mapper registered too (a frame it lacks is
+    #: unconfirmed); 0 = off, because full coverage also rejects right sparse models whose witness
+    #: registers part of the clip (docs/benchmarks.md)
+    min_witness_coverage: float = 0.0
+    #: check: largest predicted RMS rotation error of a frame (BA covariance, stages.sfm.uncertainty),
+    #: degrees; a larger one is a pose the data barely hold
+    max_rotation_uncertainty_deg: float = 1.0
+    #: check: largest predicted RMS translation-direction error of a frame, degrees; as above
+    max_direction_uncertainty_deg: float = 1.0
+    #: check: largest predicted RMS error of an estimated focal length (BA covariance), percent; a focal
+    #: length off by e stretches depth by about e, and 3 % is the depth error budget of the dense stages
+    #: (AbsRel <= 0.03)
+    max_focal_uncertainty_pct: float = 3.0
     cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
     write_scene: bool = True  #: export the unified-layout scene of the registered frames
 
