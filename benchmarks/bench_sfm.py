@@ -1,21 +1,15 @@
 """matches + sfm against pycolmap's own default pipeline and the COLMAP command line, on the same frames.
 
-For each clip, ingest runs once (defaults); then, on its frames:
-  ours      the matches and sfm stages (default configs; seconds from their manifest rows)
-  pycolmap  extract_features (CPU SIFT, one camera) + match_sequential (videos) / match_exhaustive (folders),
-            then incremental_mapping and global_mapping (seconds include extraction and matching)
-  colmap    Debian's `colmap` CLI: feature_extractor, sequential/exhaustive_matcher, mapper (skipped with a
-            note when `colmap` is not on PATH)
-When the input came with a calibration (KITTI's calib.txt, read by ingest), both baselines get it too: a
-PINHOLE camera with those parameters, held fixed in bundle adjustment.
-Scores: camera AUC@3 / AUC@30 over all pairs of the sampled frames (unregistered frames count as failures),
-and ``f``, the median focal-length error of the registered frames, percent (``annotate eval``'s f err %).
-``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
+For each clip ingest runs once (defaults); then, on its frames: ``ours`` (the matches and sfm stages, default
+configs, seconds from their manifest rows); ``pycolmap`` (CPU SIFT extraction with one camera, sequential or
+exhaustive matching, then the incremental and the global mapper; seconds include extraction and matching);
+``colmap`` (Debian's `colmap` CLI: feature_extractor, sequential/exhaustive_matcher, mapper; skipped with a
+note when it is not on PATH). A calibration that came with the input (KITTI's calib.txt) goes to both
+baselines too, as a PINHOLE camera held fixed. Scores: camera AUC@3 / AUC@30 over all pairs of the sampled
+frames (unregistered frames count as failures) and ``f``, the median focal-length error of the registered
+frames, percent. ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
-Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set sfm.mapper=global]
-Clip names: synthetic presets (rendered into a temp dir; ``static-orbit@200`` renders 200 frames and keeps every
-one; ``static-orbit~2`` renders seed 2 instead of 0) or shared-data cases; the Sacre-Coeur photo collection
-(no GT: registered share only, AUC printed as nan) runs with one camera per photo in every column.
+Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set KEY=VALUE]
 """
 
 from __future__ import annotations
@@ -312,7 +306,13 @@ def parse_overrides(items: list[str]) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--clips", default=",".join((*SYNTH, *REAL, *COLLECTIONS)))
+    ap.add_argument(
+        "--clips",
+        default=",".join((*SYNTH, *REAL, *COLLECTIONS)),
+        help="synthetic presets (rendered into a temp dir; static-orbit@200 renders 200 frames and keeps every one; "
+        "static-orbit~2 renders seed 2 instead of 0) or shared-data cases; the Sacre-Coeur photo collection (no GT: "
+        "registered share only, AUC printed as nan) runs with one camera per photo in every column",
+    )
     ap.add_argument("--scaling", action="store_true")
     ap.add_argument("--skip-baselines", action="store_true")
     ap.add_argument("--json", action="store_true")

@@ -1,20 +1,14 @@
 """The trainer's data source: exported scenes, from the unified layout or from WebDataset shards.
 
-Both formats yield the same scene dicts (numpy arrays; N frames of one scene)::
-
-    scene            str, the scene directory name
-    names            list[str], N frame file names (00000.png ...)
-    images           (N, H, W, 3) uint8 RGB (a list of (H_i, W_i, 3) when frame sizes differ)
-    depths           (N, H, W) float32 z-depth, 0 = invalid; None when the scene has no depth
-    masks            (N, H, W) bool, True = valid; None when the scene has no masks
-    cam_from_worlds  (N, 3, 4) float64, camera-from-world [R | t], OpenCV axes
-    intrinsics       (N, 3, 3) float64, pixels, pixel centres at integer coordinates (the files' +0.5
-                     convention converted to ours, see stages.common.layout)
-    sources          list, per frame the source file name or source frame index
-    ranking          (N, N) int32 covisibility ranking, or None
+Both formats yield the same scene dicts (numpy arrays, N frames of one scene): ``scene`` (the directory
+name), ``names`` (N frame file names), ``images`` ((N, H, W, 3) uint8 RGB; a list when sizes differ),
+``depths`` ((N, H, W) float32 z-depth, 0 = invalid, or None), ``masks`` ((N, H, W) bool, True = valid, or
+None), ``cam_from_worlds`` ((N, 3, 4) float64 camera-from-world, OpenCV axes), ``intrinsics`` ((N, 3, 3)
+float64 pixels, pixel centres at integers: the files' +0.5 convention converted, see stages.common.layout),
+``sources`` (per frame the source file name or frame index) and ``ranking`` ((N, N) int32, or None).
 
 The layout is read through the export root's ``sequence_list.txt`` (the allowlist), its scenes from
-``<root>/scenes/`` (or from the root itself in a root written before ``scenes/`` existed); shards are
+``<root>/scenes/`` (or from the root itself when the root has no ``scenes/``); shards are
 ``<root>/shards/<scene>-NNNNNN.tar``, restricted to the same allowlist when the root has one.
 ``SceneSource(root).scenes()`` picks whichever format is there (the layout first).
 """

@@ -1,29 +1,17 @@
-"""The vggt-omega unified scene layout: read and write one scene directory.
+"""The vggt-omega unified scene layout: read and write one scene directory (:class:`Scene`).
 
-Pixel centres: in every file, ``intrinsics.npy`` follows vggt-omega (and COLMAP, nerfstudio): the centre
-of pixel (col, row) is at (col + 0.5, row + 0.5), so a centred 320-wide camera has cx = 160. In memory
+Pixel centres: in every file, ``intrinsics.npy`` follows vggt-omega (and COLMAP, nerfstudio): the centre of
+pixel (col, row) is at (col + 0.5, row + 0.5), so a centred 320-wide camera has cx = 160. In memory
 (:class:`Scene` and all our geometry code) the centre of pixel (col, row) is at (col, row), cx = 159.5.
-:func:`write_scene` adds 0.5 to cx and cy, :func:`read_scene` subtracts it. ``meta.json`` records the
-file's convention (``pixel_center_offset``: 0.5); a ``meta.json`` without the key means offset 0
-(integer centres, annotate's scenes before the key existed); a scene without ``meta.json`` comes from
-another producer of the vggt-omega layout and has offset 0.5.
+:func:`write_scene` adds 0.5 to cx and cy, :func:`read_scene` subtracts it. ``meta.json`` records the file's
+convention (``pixel_center_offset``: 0.5); a ``meta.json`` without the key means offset 0 (integer centres);
+a scene without ``meta.json`` comes from another producer of the vggt-omega layout and has offset 0.5.
 
-A scene directory holds, for N frames of one clip::
-
-    images/00000.png ...        RGB frames (8-bit PNG), undistorted pinhole
-    depths/00000.exr ...        float32 z-depth along the optical axis, 0 = invalid (optional)
-    masks/00000.png ...         uint8 valid-pixel mask, 0 = invalid, 255 = valid (optional)
-    dynamic_masks/00000.png ... uint8, 255 = pixel on a moving object (optional; synthetic GT)
-    image_names.json            ["00000.png", ...], the order of every per-frame array
-    cam_from_worlds.npy         (N, 3, 4) float64 (float32 in exports), camera-from-world [R | t],
-                                OpenCV axes (x right, y down, z forward)
-    intrinsics.npy              (N, 3, 3) float64 (float32 in exports), pixels, pixel centres at +0.5
-    ranking.npy                 optional (N, N) covisibility ranking
-    sources.json                optional: per frame the source file name or source frame index
-    meta.json                   provenance and ``pixel_center_offset``
-
-Depth and translations share one scale. The export root also holds a ``sequence_list_file``
-(one scene directory name per line) that the trainer uses as its allowlist.
+Files of a scene of N frames: ``images/``, ``depths/`` (float32 z-depth EXR, 0 = invalid), ``masks/`` (255 =
+valid), ``dynamic_masks/`` (255 = moving; synthetic GT), ``image_names.json`` (the order of every per-frame
+array), ``cam_from_worlds.npy`` (N, 3, 4) camera-from-world in OpenCV axes and ``intrinsics.npy`` (N, 3, 3)
+(float64; float32 in exports), ``ranking.npy``, ``sources.json``, ``meta.json``. Depths, masks, dynamic
+masks, ranking and sources are optional. Depth and translations share one scale.
 """
 
 from __future__ import annotations

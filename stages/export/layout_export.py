@@ -1,19 +1,15 @@
 """The export root: scene names, the completion marker, atomic commits and the sequence list.
 
-Layout of a root: ``scenes/<scene>/`` (the vggt-omega scene root: scenes only, nothing else),
-``shards/``, ``sequence_list.txt`` and the root's other files beside them, and hidden bookkeeping
-(``.claims/``, ``.export.lock``, staging and replaced directories). A root written before ``scenes/``
-existed holds its scenes directly under the root ("legacy" scenes); they are still listed and withdrawn,
-and a clip's legacy scene is removed when the clip is exported into ``scenes/``.
+Layout of a root: ``scenes/<scene>/`` (the vggt-omega scene root: scenes only), ``shards/``,
+``sequence_list.txt`` and the root's other files beside them, and hidden bookkeeping (``.claims/``,
+``.export.lock``, staging and replaced directories). Scenes directly under the root ("legacy" scenes) are
+still listed and withdrawn, and a clip's legacy scene is removed when the clip is exported into ``scenes/``.
 
-The export root is shared by every clip of a run, and export tasks may run in parallel worker
-processes (or on several Ray nodes sharing a file system). Everything that touches the root's shared
-state (claiming a scene name, renaming a finished scene into place, rewriting the sequence list) runs
-under an exclusive ``fcntl`` lock on ``<export_root>/.export.lock``.
-
-A scene directory is complete when it holds ``export.json`` (the marker, written inside the
-temporary directory before the rename). The sequence list is derived from the markers, so it can be
-rebuilt from the directories alone and stays consistent whatever order clips finish in.
+Export tasks may run in parallel worker processes (or on several Ray nodes sharing a file system).
+Everything that touches the root's shared state (claiming a scene name, renaming a finished scene into
+place, rewriting the sequence list) runs under an exclusive ``fcntl`` lock on ``<export_root>/.export.lock``.
+A scene directory is complete when it holds ``export.json`` (written inside the temporary directory before
+the rename); the sequence list is derived from the markers, so it can be rebuilt from the directories alone.
 """
 
 from __future__ import annotations

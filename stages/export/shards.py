@@ -1,19 +1,14 @@
 """WebDataset tar shards of an exported scene, written with ``webdataset.ShardWriter``.
 
-One sample per frame, in frame order; a scene's samples go to ``<scene>-000000.tar``,
-``<scene>-000001.tar`` ... (a new shard starts once ``max_bytes`` is reached), so every shard holds one
-scene only. Keys of a sample (the bytes are those of the layout's files, so both formats agree exactly):
-
-- ``__key__``: ``<scene>/<frame stem>`` (e.g. ``fountain/00003``; WebDataset splits the tar member
-  name ``fountain/00003.png`` at the first dot of its base name);
-- ``png`` (or ``jpg``): the RGB image file;
-- ``depth.exr`` (float32 z-depth, one channel ``Y``) or ``depth.npy`` (float32 (H, W)); 0 = invalid;
-  absent when the scene has no depth;
-- ``mask.png``: uint8 (H, W), 255 = valid, 0 = invalid; absent when the scene has no masks;
-- ``json``: ``{"scene", "index", "name", "source", "n_frames", "K": 3x3 pixels, "pixel_center_offset":
-  0.5 (K puts pixel centres at +0.5, as intrinsics.npy does), "cam_from_world": 3x4 OpenCV
-  camera-from-world, "ranking": row i of ranking.npy or null}``; K and cam_from_world are the values of
-  the scene's ``.npy`` files, written with full (repr) precision, so they read back bit-exactly.
+One sample per frame, in frame order; a scene's samples go to ``<scene>-000000.tar``, ``<scene>-000001.tar``
+... (a new shard starts once ``max_bytes`` is reached), so every shard holds one scene only. Keys of a
+sample (the bytes are those of the layout's files, so both formats agree exactly): ``__key__``
+(``<scene>/<frame stem>``; WebDataset splits the member name ``fountain/00003.png`` at the first dot of its
+base name); ``png`` or ``jpg``; ``depth.exr`` (float32 z-depth, one channel ``Y``) or ``depth.npy``, 0 =
+invalid, absent without depth; ``mask.png`` (uint8, 255 = valid), absent without masks; ``json``
+(``scene``, ``index``, ``name``, ``source``, ``n_frames``, ``K`` (3 x 3 pixels), ``pixel_center_offset``
+0.5 (as intrinsics.npy), ``cam_from_world`` (3 x 4, OpenCV), ``ranking`` (row i of ranking.npy or null)).
+K and cam_from_world are the scene's ``.npy`` values at full (repr) precision, so they read back bit-exactly.
 """
 
 from __future__ import annotations

@@ -1,31 +1,16 @@
 """The ``export`` stage: an accepted clip's labels to the outputs the trainer reads.
 
-For each clip it writes, under the export root (``export_dir``, default ``<workdir>/export``)::
+Under the export root (``export_dir``, default ``<workdir>/export``) it writes ``scenes/<scene>/`` (the
+vggt-omega unified layout: images, float32 z-depth EXRs, valid masks, camera-from-world poses in OpenCV axes,
+intrinsics with pixel centres at +0.5, ``ranking.npy``, ``sources.json``, nerfstudio's ``transforms.json``, a
+``curation.json`` record, a COLMAP ``sparse/`` model, ``meta.json`` and the ``export.json`` completion marker),
+``shards/<scene>-NNNNNN.tar`` (WebDataset), and the root's ``sequence_list.txt``, ``metrics.jsonl`` and
+``vggt_omega_dataset.yaml`` (docs/outputs.md lists every file). ``scenes/`` holds scenes only.
 
-    scenes/<scene>/images/00000.png ...  undistorted RGB frames
-    scenes/<scene>/depths/00000.exr ...  float32 z-depth, 0 = invalid (when mvs ran)
-    scenes/<scene>/masks/00000.png ...   uint8, 255 = valid, 0 = invalid (when depth or masks exist)
-    scenes/<scene>/image_names.json      the frame order of every per-frame array
-    scenes/<scene>/cam_from_worlds.npy   (N, 3, 4) float32, camera-from-world, OpenCV axes
-    scenes/<scene>/intrinsics.npy        (N, 3, 3) float32, pixels, pixel centres at +0.5 (vggt-omega)
-    scenes/<scene>/ranking.npy           (N, N) int32 covisibility ranking (see stages.export.ranking)
-    scenes/<scene>/sources.json          per frame the source file name or source frame index
-    scenes/<scene>/transforms.json       nerfstudio cameras (see stages.export.nerfstudio)
-    scenes/<scene>/curation.json         the scene's vggt-omega curation record (stages.export.curation)
-    scenes/<scene>/sparse/               COLMAP binary model, PINHOLE cameras of the exported images
-    scenes/<scene>/meta.json             provenance (clip id, source, upstream frame names, geometry stage)
-    scenes/<scene>/export.json           completion marker (written last, inside the atomic rename)
-    shards/<scene>-000000.tar ...        WebDataset shards of the same frames (see stages.export.shards)
-    sequence_list.txt                    every complete scene under scenes/, one per line
-    metrics.jsonl                        vggt-omega curation records of the listed scenes
-    vggt_omega_dataset.yaml              a dataset entry for vggt-omega's training config
-
-``scenes/`` holds scenes only, so vggt-omega's loader and curation can be pointed at it directly.
-
-Depth and translations share one scale (the upstream scene's). The scene is built in a hidden
-staging directory on the same file system and renamed into place under the export root's lock, which
-also rebuilds the sequence list from the completion markers, so parallel workers keep it consistent.
-``export.json`` is also copied into the task's artifact directory.
+Depth and translations share one scale (the upstream scene's). The scene is built in a hidden staging
+directory on the same file system and renamed into place under the export root's lock, which also rebuilds
+the sequence list from the completion markers, so parallel workers keep it consistent. ``export.json`` is
+also copied into the task's artifact directory.
 """
 
 from __future__ import annotations

@@ -1,23 +1,11 @@
 """Camera calibration that comes with an input: ingest reads it, and sfm takes it as known intrinsics.
 
-Looked for, in this order:
-
-- ``<video>.intrinsics.json`` beside a video file, or ``intrinsics.json`` inside an image folder:
-  ``{"fx": .., "fy": .., "cx": .., "cy": .., "width": W, "height": H}``, pixels of a W x H image (the source
-  size when W, H are left out; a video's in display orientation), pixel centres at integers (OpenCV's
-  convention); or, for a folder whose images have different cameras, ``{"images": {"<file name>": {"fx",
-  "fy", "cx", "cy"}, ...}, "width": W, "height": H}`` with every image named;
-- KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
-  ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size;
-- Middlebury's stereo ``calib.txt`` inside an image folder (a file with a ``cam0=`` line): ``cam0`` for the
-  left image (name starting with ``im0``, or containing ``left``), ``cam1`` for the right one (``im1``,
-  ``im1E``, ``im1L``, or ``right``), for the source size. The two differ in cx, so sfm gives such a pair
-  one camera per frame; one K for both would reconstruct a projectively distorted scene that fits the
-  matches exactly (a rectified pair cannot tell).
-
-Either way the frames are taken to be undistorted (rectified) pinhole images with that K. A calibration
-file that is there but cannot be read is an error (a ``failed`` row), never silently ignored: the clip
-would otherwise be reconstructed with an estimated focal length that the user meant to fix.
+Files (:func:`find_calibration`): ``<video>.intrinsics.json`` beside a video or ``intrinsics.json`` inside an
+image folder; KITTI's ``calib.txt`` beside its image folder; Middlebury's stereo ``calib.txt`` inside a folder.
+K is in pixels with pixel centres at integers (OpenCV's convention). The frames are taken to be undistorted
+(rectified) pinhole images with that K. A calibration file that is there but cannot be read is an error (a
+``failed`` row), never silently ignored: the clip would otherwise be reconstructed with an estimated focal
+length that the user meant to fix.
 """
 
 from __future__ import annotations
@@ -132,7 +120,21 @@ def _read_middlebury(path: Path, text: str) -> Calibration:
 
 
 def find_calibration(source: Path) -> Calibration | None:
-    """The calibration that comes with ``source`` (a video file or an image folder), or None."""
+    """The calibration that comes with ``source`` (a video file or an image folder), or None. Looked for, in
+    this order:
+
+    - ``<video>.intrinsics.json`` beside a video file, or ``intrinsics.json`` inside an image folder:
+      ``{"fx": .., "fy": .., "cx": .., "cy": .., "width": W, "height": H}``, pixels of a W x H image (the
+      source size when W, H are left out; a video's in display orientation); or, for a folder whose images
+      have different cameras, ``{"images": {"<file name>": {"fx", "fy", "cx", "cy"}, ...}, "width": W,
+      "height": H}`` with every image named;
+    - KITTI's ``calib.txt`` in the parent of an image folder named ``image_0`` / ``image_l`` / ``image_1`` /
+      ``image_r`` / ``image_2`` / ``image_3`` (:mod:`stages.common.calib_files`), for the source size;
+    - Middlebury's stereo ``calib.txt`` inside an image folder (a file with a ``cam0=`` line): ``cam0`` for
+      the left image (name starting with ``im0``, or containing ``left``), ``cam1`` for the right one
+      (``im1``, ``im1E``, ``im1L``, or ``right``), for the source size. The two differ in cx, so sfm gives
+      such a pair one camera per frame; one K for both would reconstruct a projectively distorted scene that
+      fits the matches exactly (a rectified pair cannot tell)."""
     sidecar = sidecar_path(source)
     if sidecar.is_file():
         return _read_json(sidecar)

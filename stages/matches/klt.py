@@ -5,7 +5,7 @@ Frame-to-frame tracking drifts: each step's sub-pixel error adds up along a trac
 the (f, f+1) matches into one track, then triangulates a point from observations that wander. Each tracked
 position is therefore re-aligned against the track's first frame (its anchor: LK from the anchor patch,
 started at the chained position, fine pyramid levels only); a track whose anchor alignment fails or moves
-the point by more than ``anchor_threshold`` px ends there (fox: AUC@3 97.7 -> 98.5).
+the point by more than ``anchor_threshold`` px ends there.
 
 Every track that survives from frame f to f+1 contributes a match (f, f+1); COLMAP chains them into long tracks.
 """

@@ -65,10 +65,9 @@ def match_descriptors(d1: np.ndarray, d2: np.ndarray, ratio: float, mutual: bool
     nearest below ``ratio`` times the second nearest). Returns (M, 2) int32 index pairs.
 
     ``mutual``: the match must also be the nearest neighbour in the other direction and pass the ratio test
-    there (COLMAP's cross-check). A mutual-nearest check without the reverse ratio test lets through ~50 %
-    more wrong matches (320 x 240 orbit, same features and pairs: 10.6 % vs 6.7 % of matches over 1.5 px
-    from the true epipolar line). Only row reductions and column maxima are used; a column argmax is ~10x
-    slower in numpy."""
+    there (COLMAP's cross-check): a mutual-nearest check without the reverse ratio test lets through more
+    wrong matches (docs/benchmarks.md). Only row reductions and column maxima are used, because a column
+    argmax is much slower in numpy."""
     if len(d1) < 2 or len(d2) < 2:
         return np.zeros((0, 2), np.int32)
     sim = np.ascontiguousarray(d1, np.float32) @ np.ascontiguousarray(d2, np.float32).T

@@ -34,7 +34,7 @@ from stages.mvs import views as vw
 from stages.mvs.colmap_backend import ColmapOptions, run_colmap
 from stages.registry import register
 
-if TYPE_CHECKING:  # the PatchMatch modules import PyTorch (1.5 s): loaded when the stage first runs
+if TYPE_CHECKING:  # the PatchMatch modules import PyTorch, which is slow: loaded when the stage first runs
     from stages.mvs.patchmatch import PatchMatchOptions
 
 log = logging.getLogger(__name__)

@@ -1,19 +1,17 @@
 """The ``prefilter`` stage: is this clip worth reconstructing? (the paper's "VLM pre-filtering").
 
-Output is the paper's schema (classification ACCEPT / REJECT_HARD / REJECT_SOFT, reason, scene
-dynamics Static / Dynamic) from one of three backends (``Config.backend``):
-
-- ``heuristic`` (default, CPU, no weights): measures each criterion of the prompt
-  (:mod:`stages.prefilter.heuristic.classify`); every score is a column, every threshold a setting;
-- ``openai``: any OpenAI-compatible chat-completions server with a VLM (the prompt verbatim and
-  ``n_frames`` frames as images) (:mod:`.openai_backend`);
-- ``transformers``: a local VLM directory (:mod:`.transformers_backend`).
+Output is the paper's schema (classification ACCEPT / REJECT_HARD / REJECT_SOFT, reason, scene dynamics
+Static / Dynamic) from one of three backends (``Config.backend``): ``heuristic`` (default, CPU, no weights;
+measures each criterion of the prompt, :mod:`stages.prefilter.heuristic.classify`; every score is a column,
+every threshold a setting); ``openai`` (any OpenAI-compatible chat-completions server with a VLM, sent the
+prompt verbatim and ``n_frames`` frames, :mod:`.openai_backend`); ``transformers`` (a local VLM directory,
+:mod:`.transformers_backend`).
 
 A non-ACCEPT verdict is a rejection (the row keeps every column); the heuristic backend gives each reason a
-stable code (``reason_code``: the first; ``reason_codes``: all, :class:`~stages.prefilter.reasons.ReasonCode`). A VLM answer that does not match the
-schema is a failed row (:class:`~stages.prefilter.prompt.InvalidAnswer`, the raw text truncated in the
-error message); the whole raw text is kept as ``clips/<clip_id>/logs/prefilter.raw_answer.txt`` (the
-runner removes the artifact directory of a failed task). Artifacts: ``verdict.json`` (verdict and scores).
+stable code (``reason_code``: the first; ``reason_codes``: all; :class:`~stages.prefilter.reasons.ReasonCode`).
+A VLM answer that does not match the schema is a failed row (:class:`~stages.prefilter.prompt.InvalidAnswer`);
+its whole raw text is kept as ``clips/<clip_id>/logs/prefilter.raw_answer.txt`` (the runner removes the
+artifact directory of a failed task). Artifacts: ``verdict.json`` (verdict and scores).
 """
 
 from __future__ import annotations

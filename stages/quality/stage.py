@@ -27,7 +27,7 @@ from stages.common.colmap_logs import route_colmap_logs
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
 from stages.registry import register
 
-if TYPE_CHECKING:  # XGBoost, CatBoost and skops take ~3.5 s to import: only a stage with a model needs them
+if TYPE_CHECKING:  # XGBoost, CatBoost and skops take seconds to import: only a stage with a model needs them
     from classifiers.ensemble import QualityModel
 
 log = logging.getLogger(__name__)

@@ -1,49 +1,10 @@
-"""Heuristic checks of a reconstruction (the paper's filters plus guards against wrong-but-registered models).
+"""Checks of a reconstruction: the paper's filters (registration, field of view, distortion) and guards against
+wrong but registered models (pair consistency, mapper agreement, pose and focal-length uncertainty, focal
+sensitivity).
 
-Definitions (on the largest model; a clip has one shared camera, or one per frame for a photo collection):
-
-- ``registered_ratio``: registered frames / frames.
-- ``fov_deg``: field of view along the longer image side, 2 atan(L / 2f). With one camera per frame, that of
-  the registered frame farthest outside the allowed range (the median when all are inside): every frame's
-  camera must pass.
-- ``distortion_ratio``: at the image corner (0, 0), |r_d - r_u| / r_d, where r_d is the corner's distance to the
-  principal point and r_u the distance at which the corner's undistorted ray lands in the pinhole image
-  (the largest over the registered frames' cameras).
-- ``homography_ratio``: median over verified pairs of (homography inliers / fundamental inliers), from the
-  matches stage; near 1 when every pair is explained by a homography: pure rotation (or a planar scene), where
-  depth is unobservable. Checked before mapping.
-- ``median_parallax_deg``: median over 3D points (2,000 of them, evenly spaced by id) of the widest angle
-  between the rays of its observations.
-- ``pair_consistency``: share of verified image pairs (up to a cap, most matches first) whose matches the
-  model's relative pose explains nearly as well as the pair's own essential matrix (USAC, on the refined
-  camera) does: at least 85 % as many matches within 1.5 px (Sampson distance).
-- ``mapper_agreement``: share of frame pairs, over the frames both models registered, whose relative poses
-  in this model and in the other mapper's agree (rotation and, for baselines of at least 5 % of the scene
-  depth, translation direction within 5 degrees). Run when a model's own witnesses are not unanimous or
-  the clip has movers: the incremental and the global mapper go wrong in different ways, so two models
-  that disagree mean at least one of them is wrong, and the clip cannot be trusted.
-- ``witness_coverage``: with a mapper cross-check, the share of the model's frames that the other mapper's
-  model registered too. ``mapper_agreement`` can only compare those; a frame the witness lacks is
-  unconfirmed (``static-wide`` with 2x SIFT, seed 1: the incremental witness left out frame 7, which the
-  global model had placed 160 degrees off, and agreement was 1.0). Recorded always; checked only when the
-  stage's ``min_witness_coverage`` is raised above its default 0 (see there why).
-- ``rotation_uncertainty_deg``, ``direction_uncertainty_deg``: the largest predicted RMS error, degrees,
-  of any registered frame's rotation and translation direction relative to a reference frame, from the
-  bundle adjustment's covariance at the model's noise level (:mod:`stages.sfm.uncertainty`); infinite
-  when the covariance cannot be computed. High when few points hold a frame (sparse models that fit their
-  observations as well as correct ones while some pose is loosely held, or wrong), and when parts of the
-  model meet in one frame only (their relative scale is free).
-- ``focal_sensitivity``: how much the data pins the focal length down. The model is bundle-adjusted with
-  the focal length held at f / k, f and k f (k = 1.25; poses, points and distortion free) and the value
-  is min(median reprojection error at f / k, at k f) / median error at f. About 1 when a 25 % wrong focal
-  length explains the images as well as the estimate (forward motion without rotation: focal length
-  and depth trade off), so the estimate is arbitrary and so are the poses. Only when the focal length was
-  estimated.
-- ``focal_uncertainty_pct``: the largest predicted RMS error of an estimated focal length, percent, from
-  the same covariance as the pose values. A second opinion on the focal length: a linear prediction at
-  the model's noise level, where ``focal_sensitivity`` measures the cost 25 % away (see
-  :mod:`stages.sfm.uncertainty` for where they differ). Checked after it, so a clip that both reject
-  reads as a focal-sensitivity failure.
+Each function computes one check's value on the largest model; :func:`first_failure` applies
+:class:`Thresholds` in a fixed order. A clip has one shared camera, or one per frame for a photo collection;
+then every camera must pass. What each check measures, its threshold and why: ``docs/pipeline.md`` (sfm).
 """
 
 from __future__ import annotations
@@ -65,7 +26,7 @@ from stages.sfm.uncertainty import CovarianceError, pose_uncertainty
 
 @dataclass(frozen=True)
 class Thresholds:
-    """Check thresholds; see the module doc for definitions. None disables a check."""
+    """Check thresholds (definitions: docs/pipeline.md). None disables a check."""
 
     min_registered_ratio: float | None = 0.995
     min_fov_deg: float | None = 30.0
@@ -89,11 +50,14 @@ def cam_from_world(image: pycolmap.Image) -> np.ndarray:
 
 
 def fov_deg(camera: pycolmap.Camera) -> float:
+    """Field of view along the longer image side, degrees: 2 atan(L / 2f), f the mean of fx, fy."""
     f = float(np.mean([camera.focal_length_x, camera.focal_length_y]))
     return float(np.degrees(2 * np.arctan(max(camera.width, camera.height) / (2 * f))))
 
 
 def distortion_ratio(camera: pycolmap.Camera) -> float:
+    """At the image corner (0, 0): |r_d - r_u| / r_d, where r_d is the corner's distance to the principal
+    point and r_u the distance at which the corner's undistorted ray lands in the pinhole image."""
     c = np.array([camera.principal_point_x, camera.principal_point_y])
     corner = np.array([[0.0, 0.0]])
     ray = np.asarray(camera.cam_from_img(corner)).reshape(-1, 2)[0]
@@ -226,14 +190,10 @@ def pair_consistency(witnesses: Sequence[PairWitness], min_explained_share: floa
     """Share of witnesses whose matches the model's relative pose explains nearly as well as their own
     essential matrix does (``explained_share >= min_explained_share``); 1.0 without witnesses.
 
-    This catches wrong but fully registered models (colmap/glomap #145), which disagree with the two-view
-    geometry they were built from. It asks whether the data prefer the pair's own geometry, not whether
-    the two poses look alike: a weak pair's estimate can be far off while the model is right. On a
-    320 x 240 orbit, witnesses of 41-67 matches were 5-46 degrees off the ground truth while the model was
-    within 0.6 degrees, and the model explained 0.90-1.10 of their inliers (angle tolerances of 5 / 10
-    degrees failed 8 % of the pairs of that right model). Right models explained at least 0.90 of every
-    witness's inliers on every clip we measured (the real cases, 0.91-0.99 at their weakest pair); the
-    pairs that wrong models (static-wide, 5-13 degrees off) got wrong explained 0.26-0.85."""
+    This catches wrong but fully registered models, which disagree with the two-view geometry they were
+    built from. It asks whether the data prefer the pair's own geometry, not whether the two poses look
+    alike: a weak pair's own estimate can be far off while the model is right (docs/benchmarks.md,
+    "Measurements behind settings")."""
     if not witnesses:
         return 1.0
     return sum(w.explained_share >= min_explained_share for w in witnesses) / len(witnesses)
@@ -325,10 +285,9 @@ def _adjusted_with_focal(
 ) -> pycolmap.Reconstruction:
     """A copy of ``rec`` bundle-adjusted with every camera's focal length(s) scaled by ``factor`` and
     held fixed (principal point fixed; poses, points and distortion refined). ``function_tolerance``:
-    Ceres's relative cost decrease at which it stops; 1e-4 instead of COLMAP's 0 moved the statistic by
-    under 0.5 % on the SfM benchmark's models (static-wide 1.732 -> 1.713, KITTI 1.0004 -> 0.9993) and took
-    static-orbit's three adjustments from 0.51 to 0.19 s. ``num_threads``: Ceres threads (one is
-    bit-reproducible; :class:`stages.sfm.refine.RefineParams`)."""
+    Ceres's relative cost decrease at which it stops; 1e-4 moves the statistic little and saves most of the
+    time (docs/benchmarks.md). ``num_threads``: Ceres threads (one is bit-reproducible;
+    :class:`stages.sfm.refine.RefineParams`)."""
     out = pycolmap.Reconstruction(rec)
     for cam in out.cameras.values():
         params = np.array(cam.params, dtype=np.float64)
@@ -361,12 +320,14 @@ def subsampled(rec: pycolmap.Reconstruction, max_points: int) -> pycolmap.Recons
 def focal_sensitivity(
     rec: pycolmap.Reconstruction, factor: float = 1.25, max_points: int = 1000, num_threads: int = 1
 ) -> float:
-    """min(median error at f / factor, at factor x f) / median error at f; see the module doc.
+    """How much the data pin the focal length down: the model is bundle-adjusted with the focal length held
+    at f / factor, f and factor x f (poses, points and distortion free), and the value is min(median
+    reprojection error at f / factor, at factor x f) / median error at f. About 1 when a wrong focal length
+    explains the images as well as the estimate (forward motion without rotation: focal length and depth
+    trade off), so the estimate is arbitrary.
 
     The three bundle adjustments run on at most ``max_points`` of the model's points, evenly spaced by
-    point id (:func:`subsampled`; a median over thousands of observations does not need them all). On the SfM benchmark's
-    models, 1,000 points give the value of 3,000 within 4 % (KITTI 1.000 vs 1.002, static-forward 1.003 vs
-    0.998, dynamic-people 1.135 vs 1.153) in a third to a quarter of the time (fox 1.21 -> 0.33 s)."""
+    point id (:func:`subsampled`; a median over thousands of observations does not need them all)."""
     floor = 1e-6  # pixels: noise-free data (both errors ~0) reads as unobservable, not as a division by zero
     rec = subsampled(rec, max_points)
 

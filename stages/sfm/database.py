@@ -1,6 +1,7 @@
 """Import a clip's keypoints and verified matches into a COLMAP database (one shared camera, or one camera per
-frame for a photo collection; a rig per camera and one frame per image, as COLMAP >= 3.12 requires), with two-view geometries written from the matches stage's own
-verification (default) or computed by COLMAP's geometric verification.
+frame for a photo collection; a rig per camera and one frame per image, as COLMAP >= 3.12 requires), with
+two-view geometries written from the matches stage's own verification (default) or computed by COLMAP's
+geometric verification.
 
 Our own geometries: every verified pair keeps all its matches (the matches stage's USAC fundamental-matrix
 inliers at 1.5 px) and that F. A pair whose homography explains more than ``max_h_ratio`` of them (COLMAP's
@@ -8,8 +9,7 @@ inliers at 1.5 px) and that F. A pair whose homography explains more than ``max_
 label it; every other pair is UNCALIBRATED. The incremental mapper reads only the matches (it re-estimates
 its initial pair); the global mapper decomposes F (through the camera's K) or H into relative poses.
 COLMAP's own verification re-runs LO-RANSAC for F and H on matches that are already verified, and on a
-planar pair keeps only the homography's inliers: it cost 0.66 s of static-orbit's 2.4 s of sfm and
-1.6 s of fox's 12 s."""
+planar pair keeps only the homography's inliers, which costs time and matches (docs/benchmarks.md)."""
 
 from __future__ import annotations
 

@@ -1,11 +1,10 @@
 """Keyframes for the incremental mapper on videos, and the registration of every other frame against them.
 
 The incremental mapper's cost grows faster than the clip: each registration runs a local bundle adjustment
-and the global adjustments grow with the model. On ICL-NUIM's 64 frames of a slow walk it took 10.6 s, on 17
-keyframes of them 0.5 s. Neighbouring frames of a video mostly see the same points, so the mapper maps a
-subset that still overlaps strongly; then each other frame is registered against that model by absolute pose
-(COLMAP's PnP RANSAC on its 2D-3D correspondences), its observations are triangulated, tracks are completed
-and merged, and one round of global adjustment with re-triangulation joins everything. The stage's robust
+and the global adjustments grow with the model. Neighbouring frames of a video mostly see the same points, so
+the mapper maps a subset that still overlaps strongly; then each other frame is registered against that model
+by absolute pose (COLMAP's PnP RANSAC on its 2D-3D correspondences), its observations are triangulated, tracks
+are completed and merged, and one round of global adjustment with re-triangulation joins everything. The stage's robust
 refinement and its checks then run on the result as on any model.
 
 Selection walks the clip greedily. From keyframe ``a`` the next one is the farthest frame ``c <= a + max_gap``
@@ -31,8 +30,8 @@ class KeyframeParams:
     """``min_frames``: shorter clips are mapped whole; ``max_gap``: most frames from one keyframe to the next;
     ``min_covisibility``: share of a keyframe's tracked keypoints whose track reaches the next keyframe;
     ``min_matches``: verified matches the two keyframes must share directly; ``max_share``: when more of the
-    clip's frames than this qualify as keyframes, the clip is mapped whole (the saving would be small, and on
-    ``dynamic-people`` seeds 2 and 3 skipping 1 frame of 24 cost 0.3 and 0.7 AUC@3)."""
+    clip's frames than this qualify as keyframes, the clip is mapped whole: the saving would be small, and
+    skipping single frames can cost accuracy (docs/benchmarks.md)."""
 
     min_frames: int = 10
     max_gap: int = 4

@@ -39,8 +39,8 @@ class MapperParams:
     viewing direction (COLMAP's 0.95 refuses every pair of a car driving straight ahead, KITTI);
     ``global_ba_growth``: the model grows by this factor (frames and points) between two global bundle
     adjustments (COLMAP: 1.1); ``ba_skip_redundant_points``: global adjustments leave out 3D points whose
-    images are already covered by others (COLMAP's ``ba_global_ignore_redundant_points3D``). The last two
-    changed fox from 10.7 to 6.5 s of mapping at the same accuracy."""
+    images are already covered by others (COLMAP's ``ba_global_ignore_redundant_points3D``); the last two
+    make long clips' mapping faster at the same accuracy (docs/benchmarks.md)."""
 
     kind: str = "incremental"
     refine_intrinsics: bool = True

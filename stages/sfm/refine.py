@@ -2,13 +2,7 @@
 
 COLMAP's mappers keep every observation within 4 px of its point (``filter_max_reproj_error``) and their
 global bundle adjustments use a squared loss. On sharp frames whose good matches sit within 0.1-0.2 px, the
-few wrong ones left at 1-4 px pull the solution. On ``dynamic-people`` with ground-truth masks (320x240,
-seed 0) the verified matches have a median error of 0.14 px against the ground truth, and 2.4 % are beyond
-1 px (3.9 % of the KLT matches, 2.3 % of the SIFT ones). They passed the two-view checks, and the model kept
-them as observations. They bent every translation direction by about 1 degree (rotations were within
-0.1 degree) and lengthened the focal length by 2.4 %: AUC@3 70.0. Deleting the matches beyond 1 px (by the
-ground truth) gave 99.9; the same model after :func:`refine`, which needs no ground truth, gives 100.0,
-with the focal length within 0.3 %.
+few wrong ones left at 1-4 px pull the solution (translation directions and the focal length first).
 
 The scale comes from the model itself: ``s`` is the median reprojection error (pixels) of its observations
 (of at most ``scale_points`` evenly spaced points). Each round drops the observations beyond
@@ -16,8 +10,6 @@ The scale comes from the model itself: ``s`` is the median reprojection error (p
 with a Cauchy loss of scale ``loss_factor * s``. A point left with fewer than two observations is deleted,
 and a frame the filter leaves with fewer than ``min_frame_observations`` and under half of what it had is
 deregistered: it counts against the registration check rather than keeping a pose that nothing holds.
-(The global mapper registers frames on fewer observations than that, 12 in one case; such a frame keeps
-its pose unless the filter takes half of them.)
 """
 
 from __future__ import annotations
@@ -33,11 +25,11 @@ import pycolmap
 class RefineParams:
     """See the module doc. ``rounds = 0`` turns the refinement off. ``refine_intrinsics``: the focal length
     and distortion are free (false with known intrinsics); ``refine_principal_point`` likewise.
-    ``function_tolerance``: Ceres stops when a step lowers the cost by less than this share; 1e-4 instead
-    of 1e-5 halved fox's two adjustments (2.4 -> 1.3 s) and moved its focal length by 0.01 px, the medians
-    not at all. ``num_threads``: Ceres threads of the adjustments. Ceres's own default uses every core of
-    the machine, and above 50,000 residuals (fox) two threads sum the reduced camera system in a varying
-    order, so that two runs differ in the last bits; one thread is bit-reproducible."""
+    ``function_tolerance``: Ceres stops when a step lowers the cost by less than this share (1e-4: about half
+    the time of 1e-5 at the same solution, docs/benchmarks.md). ``num_threads``: Ceres threads of the
+    adjustments. Ceres's own default uses every core of the machine, and above 50,000 residuals several
+    threads sum the reduced camera system in a varying order, so that two runs differ in the last bits; one
+    thread is bit-reproducible."""
 
     rounds: int = 2
     filter_factor: float = 6.0

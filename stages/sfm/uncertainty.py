@@ -1,55 +1,18 @@
-"""How well a reconstruction's data pin each camera pose down: the predicted RMS errors of every frame's
-rotation and translation direction, and of every estimated focal length, from the bundle adjustment's
-covariance.
+"""How firmly a reconstruction's data hold each camera: predicted RMS errors of every frame's rotation and
+translation direction, and of every estimated focal length, from the bundle adjustment's covariance.
 
-A model built from few, short tracks can pass every residual-based check while some of its poses are only
-loosely held. On sparse wide-baseline clips (``static-wide``: 60-430 points for 8 frames) models whose pair
-errors reach 1-6 degrees, or where one frame seen by 12 points sits 160 degrees off, fit their observations
-as well as the correct models do (0.1-0.15 px). What tells them apart is the curvature of the cost: the
-correct models have every frame's rotation known to 0.18-0.6 degrees RMS and its translation direction to
-0.1-0.4, those others 2.1-2.7 and 1.6-2.4. A model made of two parts that meet in one frame has no
-determined relative scale (scaling one part about that frame's centre changes no reprojection): the temple
-ring's model at 480 x 360 is one, with cross-part pairs up to 13 degrees off, and its direction value is
-547 degrees (at full size its model is connected: 0.05). A model that is wrong but firmly held scores as
-low as a right one: that is for the other checks.
+A sparse model can fit its observations as well as a right one while some pose is barely held by its points,
+and a model made of two parts that meet in one frame has no determined relative scale (scaling one part about
+that frame's centre changes no reprojection); both show as large predicted errors. A model that is wrong but
+firmly held scores as low as a right one: that is for the other checks.
 
-Method (``pycolmap.estimate_ba_covariance``): the model's bundle-adjustment problem over every registered
-frame and point, intrinsics variable when they were estimated (so their uncertainty reaches the poses),
-with COLMAP's two-camera gauge: one frame's pose is constant (the reference) and one translation
-coordinate of a second frame fixes the scale (the one along which that frame's centre lies farthest from
-the reference's, in the reference's camera axes; its row and column are restored as zeros). The points
-are eliminated by the Schur complement; the poses' covariance (tangent space: rotation, then the
-camera-from-world translation) is the inverse of the reduced camera matrix times the noise variance.
-Ceres's quaternion tangent is half the rotation angle, so the rotation vector is twice the tangent. The
-noise level is estimated robustly and corrected for the degrees of freedom the fit used: sigma = median
-reprojection error / sqrt(2 ln 2) (the median norm of a 2-D Gaussian error with sigma 1 per coordinate)
-* sqrt(residuals / (residuals - parameters)).
-
-Per frame, relative to the reference: the rotation value is sqrt(trace) of the rotation vector's
-covariance, the RMS angle of the rotation error; the direction value, for frames whose centre lies at
-least ``min_baseline`` (a share of the median point depth) from the reference's, is the RMS spread of the
-camera centre perpendicular to the baseline, over the baseline's length (the centre's covariance is
-propagated from the pose's: d(centre) = -R^T [t]x w - R^T dt). Both in degrees. Monte Carlo check
-(tests/test_sfm_uncertainty.py): on 30 noisy copies of a synthetic model with 1 px noise, both predictions
-are within 20 % of the measured RMS errors of every frame. A Monte Carlo run cannot see an exact null
-mode (a bundle adjustment started at the truth has no gradient along it), which is why 15 copies of the
-temple model showed directions within 0.2 degrees.
-
-Focal length: the same covariance (its intrinsics block; the principal point is constant and left out)
-gives each estimated focal length's RMS error, as a share of the focal length. On the acceptance run's
-accepted models 0.03-0.13 %; on ``static-forward`` (forward motion, whose focal length the frames do not
-determine) 4.4 % in one run (its estimate 3.2 % off) and 1.9 % in another. It is a linear prediction at the
-model's noise level: it is blind to what the noise model leaves out (movers, rolling shutter, a lens the
-camera model does not fit), where the focal-sensitivity check (:func:`stages.sfm.checks.focal_sensitivity`)
-measures the cost itself 25 % away. KITTI without its calibration reads 1.1 % (its estimate 1.9 % off;
-19 % in session 4) while a 25 % wrong focal length raises its median error by 0.4 %, and ``lady-running``
-0.21 % against 7.7 %: significant against the noise of tens of thousands of residuals, small against
-systematic errors. The sensitivity check is the one that rejects them.
-
-Cost: 0.01-0.24 s per model on the benchmark clips (8-51 frames, tracks of 3-6 frames). It grows with the
-frames and with the track lengths: on synthetic models where every point is seen in every frame, 64
-frames and 2,000 points took 2.2 s, 200 frames and 3,000 points 33 s (the reduced camera matrix is a
-dense 6 N x 6 N). Ingest caps clips at 64 frames by default."""
+Method (:func:`pose_uncertainty`): ``pycolmap.estimate_ba_covariance`` over every registered frame and point,
+intrinsics variable when they were estimated, under COLMAP's two-camera gauge; the covariance is scaled by the
+noise variance of :func:`noise_sigma`. Pose values are relative to the gauge's reference frame, in degrees;
+focal values in percent of the focal length. The cost grows with the frames and the track lengths (the reduced
+camera matrix is a dense 6 N x 6 N). It is a linear prediction at the model's noise level, blind to what the
+noise model leaves out (movers, rolling shutter, a lens the camera model does not fit).
+"""
 
 from __future__ import annotations
 
@@ -99,7 +62,9 @@ class PoseUncertainty:
 
 
 def noise_sigma(rec: pycolmap.Reconstruction) -> float:
-    """Observation noise, pixels per coordinate, from the median reprojection error (module doc)."""
+    """Observation noise, pixels per coordinate: sigma = median reprojection error / sqrt(2 ln 2) (the median
+    norm of a 2-D Gaussian error with unit sigma per coordinate), times sqrt(residuals / (residuals -
+    parameters)) for the degrees of freedom the fit used."""
     errors = observation_residuals(rec)[3]
     errors = errors[errors < 1e3]
     if errors.size == 0:
@@ -135,7 +100,21 @@ def pose_uncertainty(
     parameters are variables (estimated intrinsics), else constant (a given calibration). ``min_baseline``:
     share of the median point depth under which a frame's centre is too close to the reference's for a
     translation direction. ``num_threads``: Ceres threads (its default is every core). Raises
-    :class:`CovarianceError` when the covariance cannot be computed."""
+    :class:`CovarianceError` when the covariance cannot be computed.
+
+    Gauge: one frame's pose is constant (the reference) and one translation coordinate of a second frame fixes
+    the scale (the one along which that frame's centre lies farthest from the reference's, in the reference's
+    camera axes; its row and column are restored as zeros). The points are eliminated by the Schur complement;
+    the poses' covariance (tangent space: rotation, then the camera-from-world translation) is the inverse of
+    the reduced camera matrix times the noise variance. Ceres's quaternion tangent is half the rotation
+    angle, so the rotation vector is twice the tangent.
+
+    Per frame: the rotation value is sqrt(trace) of the rotation vector's covariance, the RMS angle of the
+    rotation error; the direction value, for frames whose centre lies at least ``min_baseline`` from the
+    reference's, is the RMS spread of the camera centre perpendicular to the baseline, over the baseline's
+    length (d(centre) = -R^T [t]x w - R^T dt). Focal values come from the intrinsics block (the principal
+    point is constant and left out). A Monte Carlo run cannot see an exact null mode (a bundle adjustment
+    started at the truth has no gradient along it)."""
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
@@ -147,9 +126,9 @@ def pose_uncertainty(
     options.print_summary = False
     options.ceres.solver_options.num_threads = num_threads
     # ALL: the intrinsics blocks too (with POSES their entries are not computed); the points are still
-    # eliminated first, and on the benchmark models it costs what POSES does, with pose values equal to 1e-9.
-    # When the intrinsics are not determined (a rectified stereo pair's focal length) ALL has no inverse and
-    # POSES still gives the poses': the focal values are then infinite
+    # eliminated first, at the cost of POSES (docs/benchmarks.md). When the intrinsics are not determined (a
+    # rectified stereo pair's focal length) ALL has no inverse and POSES still gives the poses': the focal
+    # values are then infinite
     focal_determined = True
     cov = _covariance(rec, options, config, pycolmap.BACovarianceOptionsParams.ALL)
     if cov is None and refine_intrinsics:

@@ -1,23 +1,17 @@
 """Parallax: does the camera translate, or only stay put / rotate / zoom?
 
-Points (Shi-Tomasi corners) are tracked with pyramidal KLT from an anchor frame through the following
-frames (forward-backward checked) for up to ``span`` frames. For each anchor and its last frame:
+Shi-Tomasi corners are tracked with pyramidal KLT (forward-backward checked) from an anchor frame for up to
+``span`` frames. For each anchor and its last frame:
 
-- ``motion``: median displacement of the tracked points, as a fraction of the image diagonal
-  (about 0 for a stationary camera, whatever moves in front of it). Each cell of a 4 x 4 grid over
-  the image counts once (the median over cells of each cell's median): the points that survive a
-  whole span pile up on whatever stays put, and a burned-in logo full of corners would otherwise
-  make a moving camera read as stationary;
-- ``parallax``: the 80th percentile of the transfer errors of the best homography (least median of squares) on the
-  points consistent with the pair's fundamental matrix (USAC MAGSAC), as a fraction of the image
-  diagonal. A rotating or zooming camera, or a planar scene, is a homography: parallax ~ tracking
-  noise. Translation in front of depth leaves a residual no homography removes.
+- ``motion``: median displacement of the tracked points (about 0 for a stationary camera, whatever moves in
+  front of it). Each cell of a 4 x 4 grid counts once (the median over cells of each cell's median): the
+  points that survive a whole span pile up on whatever stays put, such as a burned-in logo full of corners;
+- ``parallax``: the 80th percentile of the transfer errors of the best homography (least median of squares)
+  on the points a fundamental matrix (USAC MAGSAC) explains. A rotating or zooming camera, or a planar
+  scene, is a homography (parallax ~ tracking noise); translation in front of depth is not.
 
-Clip scores are medians over anchors. Units: fraction of the image diagonal (resolution-free).
-
-Photos of a collection (an image folder of unrelated shots) share no continuous motion for KLT to follow:
-when no anchor keeps its tracks, :func:`matched_parallax_scores` measures the same two scores on SIFT
-matches between each anchor and the best-matching of the next few frames, each at its own size.
+Clip scores are medians over anchors, as fractions of the image diagonal. A photo collection has no motion
+for KLT to follow: :func:`matched_parallax_scores` measures both on SIFT matches between photos instead.
 """
 
 from __future__ import annotations
