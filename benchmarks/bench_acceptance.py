@@ -1,4 +1,4 @@
-"""Issue 7's end-to-end acceptance: ``annotate run --stage all`` on the shared real cases plus the synthetic
+"""End-to-end acceptance: ``annotate run --stage all`` on the shared real cases plus the synthetic
 suite, then every clip's outcome against what it should be.
 
 Steps (all under ``--out``, default ``./acceptance``): render the synthetic suite; convert the shared

@@ -161,7 +161,7 @@ def test_single_threaded_sets_every_thread_setting_to_one():
 def test_reproducible_runs_on_the_pool_write_identical_outputs(tmp_path):
     """``--reproducible`` on 2 workers: the stages run on their one-thread configs (their config hashes
     say so) and ingest, matches and sfm write the same bytes twice. (This small clip's models happen to be
-    identical on 2 threads too; fox's, whose adjustments run multi-threaded, are not: README
+    identical on 2 threads too; fox's, whose adjustments run multi-threaded, are not: docs/benchmarks.md,
     "Reproducibility".)"""
     from annotate.synth.writer import synth_clip
 

@@ -18,6 +18,13 @@ from annotate.gt import GTError, ReaderOptions, convert, detect_format, read_gt
 from stages.common.geometry import camera_centers, project, unproject_depth
 from stages.common.layout import Scene, read_scene
 
+#: mean grey difference (0-255) of the Middlebury right image warped onto the left by its GT disparity: the
+#: images' own photometric differences, well under what a wrong disparity sign or baseline gives
+MAX_STEREO_WARP_GREY = 10.0
+#: median relative depth difference of ICL-NUIM points transferred from frame 0 into frame 5's GT depth:
+#: a right pose and depth convention agree to rendering noise
+MAX_MEDIAN_DEPTH_TRANSFER_REL = 0.01
+
 # case: (format, frames per the README, (width, height), options used for the conversion)
 CASES: dict[str, tuple[str, int, tuple[int, int], ReaderOptions]] = {
     "strecha_fountain_p11": ("strecha", 11, (768, 512), ReaderOptions()),
@@ -157,9 +164,9 @@ def test_motorcycle_depth_warps_photo_consistently(converted: Callable[[str], Pa
         return float(np.abs(warped - left)[ok].mean())
 
     good = warp_error(uv[:, 0])
-    assert good < 10.0  # measured 7.3 grey levels
-    assert warp_error(u + disp[valid]) > 3 * good  # opposite disparity sign: 45
-    assert warp_error(uv[:, 0] + 5) > 2 * good  # 5 px shifted baseline: 22
+    assert good < MAX_STEREO_WARP_GREY
+    assert warp_error(u + disp[valid]) > 3 * good  # opposite disparity sign
+    assert warp_error(uv[:, 0] + 5) > 2 * good  # 5 px shifted baseline
 
 
 def test_kitti_moves_forward_about_1_2_m_per_frame(converted: Callable[[str], Path]) -> None:
@@ -193,7 +200,7 @@ def test_icl_depth_reprojects_consistently(converted: Callable[[str], Path]) -> 
         return np.abs(z[inside][d5 > 0] - d5[d5 > 0]) / d5[d5 > 0]
 
     rel = rel_errors(scene.cam_from_worlds[0], scene.cam_from_worlds[5])
-    assert np.median(rel) < 0.01 and np.mean(rel < 0.02) > 0.9  # measured: median 0.04 %, 98 % within 2 %
+    assert np.median(rel) < MAX_MEDIAN_DEPTH_TRANSFER_REL and np.mean(rel < 0.02) > 0.9
     swapped = np.concatenate([scene.cam_from_worlds[:, :, :3], -scene.cam_from_worlds[:, :, 3:]], axis=2)
     assert np.median(rel_errors(swapped[0], swapped[5])) > 3 * np.median(rel)  # wrong pose direction is worse
 

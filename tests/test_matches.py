@@ -17,6 +17,10 @@ from stages.matches.pairs import exhaustive_pairs, retrieval_pairs, select_pairs
 from stages.matches.tracks import build_tracks
 from stages.matches.verify import VerifyParams, verify_pair
 
+#: 90th percentile end-point error, pixels, of realigned KLT tracks after 29 frames of a clean translation:
+#: sub-pixel drift, below what frame-to-frame chaining alone gives
+MAX_REALIGNED_DRIFT_PX = 0.07
+
 
 def _texture(h: int = 240, w: int = 320, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
@@ -153,7 +157,7 @@ def test_klt_anchor_realignment_keeps_long_tracks_on_the_true_motion():
         start, end = _follow(out, n)
         assert len(start) > 250  # realignment ends almost no track on a clean translation
         p90[a] = float(np.percentile(np.linalg.norm(end - (start + (n - 1) * shift), axis=1), 90))
-    assert p90[0.5] < 0.07  # pixels, after 29 frames (0.059 measured; 0.084 without realignment)
+    assert p90[0.5] < MAX_REALIGNED_DRIFT_PX
     assert p90[0.5] < p90[0.0] - 0.01
 
 

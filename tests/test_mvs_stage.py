@@ -169,8 +169,8 @@ def test_pipeline_through_the_driver(tmp_path: Path) -> None:
     out = read_scene(w / cons["artifact_dir"] / "scene", load_images=False)
     gt = read_scene(tmp_path / "synth" / "gt" / "static-orbit", load_images=False)
     m = evaluate_scene(out, gt)
-    # valid share at 160 x 120 with the light settings moves with the sparse points' depth ranges: 0.255 with
-    # matches v2, 0.218 with v3 (frames 3-4 fell from 0.27 to 0.12 with their ranges within 0.1 % of each other)
+    # valid share at 160 x 120 with the light settings moves with the sparse points' depth ranges, so its
+    # bound leaves room below the measured share
     assert m.delta125 >= 99.0 and m.valid_fraction >= 0.2
     assert cons["valid_fraction"] == pytest.approx(float(out.masks.mean()))
     # a rerun does nothing new

@@ -180,8 +180,7 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
 
 @pytest.mark.slow
 def test_dynamic_people_reads_dynamic(suite_run):
-    """The movers' moving share: 0.060 in the renders where every surface has its own texture window
-    (0.0255, short of this margin, in the renders before; why it moved that much is not analysed)."""
+    """The movers' moving share clears the Dynamic bar with a margin."""
     _, by = suite_run
     assert by["dynamic-people"]["scene_dynamics"] == "Dynamic"
     assert by["dynamic-people"]["moving_fraction"] > 1.5 * Config().dynamic_min_fraction

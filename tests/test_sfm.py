@@ -164,7 +164,7 @@ def test_two_frames_get_their_relative_pose_and_every_two_view_track(tmp_path, n
     assert rec.num_reg_images() == 2
     assert rec.num_points3D() >= 0.9 * len(data.matches[(0, 1)])
     assert rec.compute_mean_reprojection_error() < 0.05 + 1.5 * noise
-    # two views of 300 points at 0.5 px: 0.15 deg measured (eight views, the test above: 0.2 deg allowed)
+    # two views of 300 points hold the rotation less firmly than the eight views of the test above
     assert _max_relative_rotation_error(rec, ids, gt, gt_ids) < 0.05 + 0.4 * noise
 
 
@@ -244,7 +244,7 @@ def test_focal_sensitivity_is_high_where_the_focal_length_is_observable(tmp_path
     np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, before)  # rec itself untouched
     assert len(ids) == len(gt_ids)
     # on a spread third of the points (133 of 400) the statistic is the same within a few per cent, rec
-    # untouched (measured 1.938 against 2.040)
+    # untouched
     n = rec.num_points3D()
     sub = checks.subsampled(rec, n // 3)
     assert sub.num_points3D() == n // 3 and rec.num_points3D() == n
@@ -488,7 +488,7 @@ def test_stage_reconstructs_an_orbit_accurately(synth, tmp_path):
 
 def test_one_thread_gives_the_same_model_byte_for_byte(synth, tmp_path):
     """With sfm.num_threads = 1, two runs from scratch (ingest, matches, sfm) write identical COLMAP models;
-    with COLMAP's 2 threads they differ from run to run (README)."""
+    with COLMAP's 2 threads they differ from run to run (docs/benchmarks.md, "Reproducibility")."""
     models = []
     for name in ("a", "b"):
         w = tmp_path / name
@@ -519,10 +519,9 @@ def test_wide_baseline_clip_is_never_accepted_with_wrong_poses(synth, tmp_path):
 
 
 def test_a_model_its_own_witnesses_doubt_is_accepted_only_when_the_other_mapper_confirms_it(synth, tmp_path):
-    """static-wide with 2x-upsampled SIFT: the incremental model fails pair consistency (0.62), and the
-    global one passes it at 8 of 9 witnesses with translations 15-30 deg off (AUC@3 46 / AUC@30 75), which
-    the stage used to export. A model below the cross-check's pair consistency now needs the other
-    mapper's model to agree, and a wrong model agrees with nothing."""
+    """static-wide with 2x-upsampled SIFT: one mapper's model can fail pair consistency while the other's
+    passes it at most of its witnesses with its translations far off. A model below the cross-check's pair
+    consistency needs the other mapper's model to agree, and a wrong model agrees with nothing."""
     w = tmp_path / "w"
     rows = _run(w, synth / "videos" / "static-wide.mp4", {"matches": {"sift_upscale_below": 400}})
     (row,) = rows["sfm"]
@@ -531,8 +530,8 @@ def test_a_model_its_own_witnesses_doubt_is_accepted_only_when_the_other_mapper_
         m, _ = _eval(w, row, synth / "gt" / "static-wide")
         assert m.auc3 >= 60 and m.auc30 >= 90, (m.auc3, m.auc30)
     else:
-        # on our own two-view geometries (sfm version 9) the incremental model (AUC@3 19.0) passes pair
-        # consistency at 0.875 and is stopped by its undetermined focal length (0.998) before the cross-check
+        # a wrong incremental model can pass pair consistency and be stopped by its undetermined focal
+        # length before the cross-check
         assert row["failed_check"] in (*MAPPER_CHECKS, "focal_sensitivity"), row["reason"]
 
 
@@ -603,7 +602,7 @@ def test_middlebury_calibration_gives_each_frame_its_own_camera(synth, tmp_path,
     rot = float(rotation_angle_deg(rel[:, :3] @ ref[:, :3].T))
     cos = rel[:, 3] @ ref[:, 3] / np.linalg.norm(rel[:, 3]) / np.linalg.norm(ref[:, 3])
     trans = float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
-    # measured: own cameras 0.027 deg / 0.043 deg (rotation / translation direction), shared 0.155 / 0.56
+    # own cameras: rotation and translation direction within a tenth of a degree; one shared camera is off
     if cameras == "auto":
         assert pred.intrinsics[1][0, 2] == pytest.approx(pred.intrinsics[0][0, 2] - 12, abs=1e-6)
         assert rot < 0.1 and trans < 0.2

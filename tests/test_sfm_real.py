@@ -75,16 +75,15 @@ def score(workdir: Path, row: dict, gt):
     return evaluate_scene(pred, gt, universe=[f["source"] for f in frames])
 
 
-# case -> (image folder, extra configs, min AUC@3, min AUC@30, max focal-length error %). Focal errors
-# measured in session 13: strecha 0.13, temple 1.51 (its narrow field of view lets k1 = -0.18 and the focal
-# length trade off; a pinhole camera gives 0.35 %, see the README), fox 0.69 against its COLMAP reference,
-# KITTI 0.00 (its calib.txt).
+# case -> (image folder, extra configs, min AUC@3, min AUC@30, max focal-length error %). The temple's bound is
+# looser: its narrow field of view lets the radial distortion and the focal length trade off; fox is scored
+# against its COLMAP reference, KITTI's focal length is its calib.txt's (measured: docs/benchmarks.md).
 REAL = {
     "strecha_fountain_p11": ("images", {}, 60.0, 95.0, 0.5),
     # its lens has a 24 deg field of view: the paper's [30, 120] deg check would reject it by design
     "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}, 60.0, 95.0, 2.0),
     # forward driving: the focal length is unobservable (test_forward_driving_without_calibration_...); the
-    # case's calib.txt comes with the images and ingest reads it (measured: AUC@3 100.0)
+    # case's calib.txt comes with the images and ingest reads it
     "kitti_odometry_seq_a": ("image_l", {}, 60.0, 95.0, 0.5),
     "instant_ngp_fox": ("images", {}, None, 95.0, 1.0),  # a COLMAP reference, not GT
 }
@@ -110,9 +109,9 @@ def test_real_case_is_fully_registered_and_accurate(shared_data, tmp_path, case)
 
 @pytest.mark.slow
 def test_a_slow_walk_is_mapped_on_keyframes_and_stays_accurate(shared_data, tmp_path):
-    """ICL-NUIM's living room, 64 frames of a slow walk: the incremental mapper maps 23 keyframes and the
-    other frames are registered against them (sfm 6-8 s instead of 14-22 s). Measured in session 15: AUC@3
-    96.3, focal length 0.73 % off; mapping every frame gave 96.2 and 0.70 %."""
+    """ICL-NUIM's living room, 64 frames of a slow walk: the incremental mapper maps keyframes (at most half
+    the frames) and registers the others against them, as accurately as mapping every frame does
+    (docs/benchmarks.md, "Keyframes")."""
     from annotate.gt import ReaderOptions, read_gt
 
     case = "icl_nuim_livingroom1_clean_open3d"
@@ -130,9 +129,9 @@ def test_a_slow_walk_is_mapped_on_keyframes_and_stays_accurate(shared_data, tmp_
 @pytest.mark.skipif(not REAL_MASKS, reason="needs the masks stage (movers trigger the cross-check)")
 def test_a_witness_mapper_that_fails_on_one_seed_gets_another(shared_data, tmp_path):
     """KITTI as the acceptance run takes it (24 frames at 480 px; the pre-filter reads the street as Dynamic,
-    so the other mapper must confirm the model). The incremental mapper on RANSAC seed 0 returns a wrong model (AUC@30
-    40.3; seeds 1-4 give 99.9-100), its pair consistency (0.69) says so, and the global model (100.0) used to
-    be rejected for want of a witness (mapper agreement 0). The witness now runs again on seed 1."""
+    so the other mapper must confirm the model). The incremental mapper on RANSAC seed 0 returns a wrong
+    model and its pair consistency says so; the global model, which is right, is then confirmed by the
+    witness run again on seed 1 instead of being rejected for want of a witness."""
     from annotate.gt import ReaderOptions, read_gt
 
     configs = {"ingest": {"max_frames": 24, "max_side": 480}}
@@ -151,11 +150,10 @@ def test_a_witness_mapper_that_fails_on_one_seed_gets_another(shared_data, tmp_p
 @pytest.mark.slow
 def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(shared_data, tmp_path):
     """KITTI drives straight ahead: bundle adjustment fits the frames equally well (median error within 1 %)
-    with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary (session 4: 19 %
-    too long; session 12: 1.9 %). Without its calib.txt (``sfm.intrinsics = "estimate"``) the run must
-    reject the clip for it rather than export wrong intrinsics and depth. The covariance's focal value
-    (1.10 % in session 12) does not see it: it counts the noise only, and a 25 % wrong focal length raises
-    the median error by 0.4 %, which systematic errors can outweigh."""
+    with the focal length anywhere from 0.67x to 2x, so whatever it returns is arbitrary. Without its
+    calib.txt (``sfm.intrinsics = "estimate"``) the run must reject the clip for it rather than export wrong
+    intrinsics and depth. The covariance's focal value does not see it: it counts the noise only, and a 25 %
+    wrong focal length raises the median error by less than systematic errors can."""
     rows = run_case(
         tmp_path / "w", shared_data / "kitti_odometry_seq_a" / "image_l", {"sfm": {"intrinsics": "estimate"}}
     )
@@ -163,7 +161,7 @@ def test_forward_driving_without_calibration_is_rejected_for_its_focal_length(sh
     assert row["registered_ratio"] == 1.0 and row["intrinsics_source"] == "estimated"
     assert row["status"] == "rejected" and row["failed_check"] == "focal_sensitivity", row["reason"]
     assert row["focal_sensitivity"] < 1.05
-    assert row["focal_uncertainty_pct"] > 0.1  # recorded (1.10 % in session 12; see the docstring)
+    assert row["focal_uncertainty_pct"] > 0.1  # recorded, and under its bound: see the docstring
 
 
 def _pycolmap_collection(images: Path, tmp: Path):
@@ -195,8 +193,8 @@ def _pycolmap_collection(images: Path, tmp: Path):
 def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(shared_data, tmp_path):
     """Ten tourist photos of one landmark, of eight sizes, from different cameras (no ground truth). With one
     camera per photo every one registers at 640 px, and the model agrees with pycolmap's own full-resolution
-    reconstruction (measured against the seeded reference: relative rotations within 0.41 deg, focal lengths
-    within 1.3 %; unseeded pycolmap runs moved by up to 5 % among themselves).
+    reconstruction (seeded, so that the reference is the same every run: unseeded pycolmap runs differ among
+    themselves in the telephoto photos' focal lengths).
 
     Two of the photos are telephoto shots (a 20 deg field of view): the paper's [30, 120] deg check rejects the
     collection by default, so this run allows 15 deg; the default run must name that check. One shared camera
@@ -205,7 +203,7 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
 
     images = shared_data / "multiview_sacre_coeur_hloc" / "mapping"
     # one thread: the telephoto photos' focal lengths are weakly held, and on 2 threads (adjustments summed in
-    # a varying order) one run in ten put their median 2.7 % off the reference (session 14)
+    # a varying order) an occasional run puts their median outside the bound below
     rows = run_case(
         tmp_path / "w", images, {"sfm": {"min_fov_deg": 15.0, "num_threads": 1}}, "ingest,prefilter,masks,matches,sfm"
     )
@@ -216,8 +214,8 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
     (row,) = rows["sfm"]
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert row["n_cameras"] == row["n_frames"] == row["n_registered"] == 10
-    # one photo's observations fix each focal length: held less firmly than a clip's shared one (measured
-    # 2.24 % at worst), and under the 3 % bound
+    # one photo's observations fix each focal length: held less firmly than a clip's shared one, and under
+    # the 3 % bound
     assert 0.1 < row["focal_uncertainty_pct"] < 3.0
     assert 30.0 <= row["fov_deg"] <= 120.0  # every camera passes: the median of the ten
 
@@ -240,7 +238,7 @@ def test_photo_collection_gets_one_camera_per_photo_and_agrees_with_colmap(share
         for b in names[k + 1 :]
     ]
     assert max(errs) < 1.0
-    # the telephoto photos' focal lengths are weakly held: pycolmap's own unseeded runs differ by up to 5 %
+    # the telephoto photos' focal lengths are weakly held, in pycolmap's own unseeded runs too
     ratios = np.array([focal[n] / ref_focal[n] for n in names])
     assert abs(np.median(ratios) - 1) < 0.02 and np.max(np.abs(ratios - 1)) < 0.08
 
@@ -292,8 +290,8 @@ def synth(tmp_path_factory):
 @pytest.mark.slow
 def test_synthetic_photo_collection_of_three_sizes_is_accurate(synth, tmp_path):
     """12 rendered views of the static-orbit room as an unordered folder of photos of three sizes (two image
-    sizes and a crop): one camera per photo, every one registered, poses and per-photo focal lengths right
-    (measured: AUC@3 98.5, 12 of 12 registered). The feed-forward slot takes one camera per photo too."""
+    sizes and a crop): one camera per photo, every one registered, poses and per-photo focal lengths right.
+    The feed-forward slot takes one camera per photo too."""
     from annotate.evaluation import evaluate_scene
     from annotate.synth.writer import synth_clip
     from stages.common.layout import read_scene
@@ -350,8 +348,8 @@ def test_forward_motion_is_accurate_or_rejected(synth, tmp_path):
 @pytest.mark.slow
 def test_forward_motion_with_its_calibration_beside_the_video_is_accepted_and_accurate(synth, tmp_path):
     """The same clip with ``static-forward.mp4.intrinsics.json`` (the renderer's K) beside it: ingest reads the
-    calibration, sfm holds it fixed, and the clip that is rejected without it is exported (measured: AUC@3
-    99.8, 24 of 24 frames)."""
+    calibration, sfm holds it fixed, and the clip that is rejected without it is exported, every frame
+    registered."""
     from stages.common.layout import read_scene
 
     gt = read_scene(synth / "gt" / "static-forward", load_images=False, load_depths=False)
@@ -387,25 +385,24 @@ def dynamic_people_gt_masked(synth, tmp_path_factory):
 
 @pytest.mark.slow
 def test_dynamic_people_with_gt_masks_is_exported_accurately(dynamic_people_gt_masked):
-    """With the movers masked exactly, dynamic-people is a static scene to the mapper: issue 4's bar is
-    AUC@3 >= 80. Before sfm version 8 it gave 70.0 / 97.0: 2.4 % of the matches were 1-4 px wrong, and the
-    squared-loss bundle adjustment let them bend every translation direction by ~1 deg and lengthen the
-    focal length by 2.4 %. With the robust final refinement: 100.0 / 100.0, focal length within 0.3 %."""
+    """With the movers masked exactly, dynamic-people is a static scene to the mapper. A few of its verified
+    matches are 1-4 px wrong, and a squared-loss bundle adjustment lets them bend every translation direction
+    and lengthen the focal length; the robust final refinement drops them (docs/benchmarks.md, "Measurements
+    behind settings")."""
     row, m = dynamic_people_gt_masked
     assert row["status"] == "ok", (row["reason"], row["error"])
     assert m.auc3 >= 90 and m.auc30 >= 98, (m.auc3, m.auc30)
-    assert m.focal_error_pct < 0.5, m.focal_error_pct  # measured 0.16 % (session 13)
+    assert m.focal_error_pct < 0.5, m.focal_error_pct
     assert 0.0 < row["refine_dropped_share"] < 0.15
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not REAL_MASKS, reason="needs the real masks stage")
 def test_dynamic_people_with_motion_masks_is_accurate_or_rejected(synth, tmp_path):
-    """The default pipeline's view of dynamic-people: motion masks that miss most movers. In the lossless
-    render the incremental model then had every rotation right but translation directions 5-45 deg off
-    (AUC@3 39.5) while passing every check at the 25 deg pair-consistency bound of the time; with movers seen,
-    the other mapper now cross-checks the model. Whatever the model, it must be accurate or
-    rejected, never exported bent (the mappers run on 2 threads and are not bit-reproducible, so the test
+    """The default pipeline's view of dynamic-people: motion masks that miss most movers, whose flow runs
+    along the epipolar lines. The incremental model can then have every rotation right and its translation
+    directions bent; with movers seen, the other mapper cross-checks the model. Whatever the model, it must be
+    accurate or rejected, never exported bent (the mappers run on 2 threads and are not bit-reproducible, so the test
     asserts the outcome, not which model won)."""
     from stages.common.layout import read_scene
 
@@ -423,12 +420,11 @@ def test_dynamic_people_with_motion_masks_is_accurate_or_rejected(synth, tmp_pat
 
 @pytest.mark.slow
 def test_bent_model_that_passes_pair_consistency_is_stopped_by_the_mapper_cross_check(synth, tmp_path):
-    """dynamic-people without masks and with KLT re-alignment at 1 px: the incremental mapper's model has
-    AUC@3 14.9 / AUC@30 79.1, a camera path bent by the unmasked movers. Pair consistency catches it (0.75),
-    so the test loosens that check to 0.5 to provoke the case where nothing else would: every other check
-    passes (focal sensitivity 1.16), and the global mapper's model of the same matches agrees with it on
-    70 % of the frame pairs (session 4). It must be accurate or rejected by a check that describes a
-    wrong model."""
+    """dynamic-people without masks and with KLT re-alignment at 1 px: the incremental mapper's camera path
+    can be bent by the unmasked movers. Pair consistency catches such a model, so the test loosens that check
+    to 0.5 to provoke the case where nothing else would: every other check passes, and only the global
+    mapper's model of the same matches disagrees with it. It must be accurate or rejected by a check that
+    describes a wrong model."""
     from stages.common.layout import read_scene
 
     rows = run_case(
@@ -495,9 +491,9 @@ def _stereo_pair(shared_data: Path, tmp: Path, calibrated: bool) -> Path:
 def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(shared_data, tmp_path):
     """Two frames: COLMAP's mappers keep no model of them; the two-view path does (essential matrix with
     the given cameras, one per image, triangulation, bundle adjustment), and the whole pipeline exports
-    depth on it. Measured: AUC@3 100.0, 779 points at 0.09 px; δ<1.25 99.8 %, AbsRel 0.0045 over 45 % of
-    the pixels. With cam0's K for both images (cx 31 px off for the right one) every check passed too, at
-    AbsRel 0.037: a rectified pair fits a projectively distorted scene just as well."""
+    depth on it. The pair needs a K per image: with cam0's K for both (cx off by ``doffs`` for the right
+    one) every check passes too, with depth several times worse, because a rectified pair fits a
+    projectively distorted scene just as well."""
     from annotate.evaluation import evaluate_scene
     from annotate.gt import read_gt
     from stages.common.layout import read_scene
@@ -522,7 +518,7 @@ def test_calibrated_stereo_pair_is_reconstructed_and_its_depth_is_accurate(share
 @pytest.mark.slow
 def test_uncalibrated_stereo_pair_is_rejected_for_its_focal_length(shared_data, tmp_path):
     """A rectified pair's fundamental matrix does not depend on the focal length at all: without the
-    calibration the clip must be rejected, not exported with a guessed focal (measured: 742 px for 859)."""
+    calibration the clip must be rejected, not exported with a guessed focal length."""
     rows = run_case(tmp_path / "w", _stereo_pair(shared_data, tmp_path, calibrated=False), {})
     (row,) = rows["sfm"]
     assert row["mapper"] == "two-view" and row["intrinsics_source"] == "estimated"

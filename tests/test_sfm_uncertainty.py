@@ -74,9 +74,8 @@ def test_predicted_pose_errors_match_monte_carlo_errors():
 
 def test_predicted_focal_error_matches_monte_carlo_errors():
     """40 noisy copies of a synthetic model (8 frames, 400 points, 1 px, k1 free): the predicted RMS error
-    of the focal length, percent, is within 20 % of the RMS error measured over the copies (measured: 0.307
-    against 0.325 %). With 80 points the prediction falls 19 % short (0.67 against 0.83 %): k1 is then
-    known to 0.08 only, where the cost is no longer quadratic."""
+    of the focal length, percent, is within 20 % of the RMS error measured over the copies. With far fewer
+    points the prediction falls short: k1 is then loosely held, where the cost is not quadratic."""
     gt = _model(n_points=400)
     (camera_id,) = gt.cameras
     true_f = gt.cameras[camera_id].focal_length
@@ -119,9 +118,8 @@ def _forward_model(rotate_deg: float, n_frames: int = 8, n_points: int = 400, se
 
 def test_forward_motion_leaves_the_focal_length_undetermined():
     """Straight-ahead motion: focal length and depth trade off, and the predicted focal error is tens of
-    percent (measured 59 %; the adjusted focal length came out 23 % off) and rejected. Turning by 10 degrees
-    over the clip brings it to about 1.5 % (under the 3 % bound; the focal-sensitivity check, 1.02, rejects
-    it), by 30 degrees to 0.15 %."""
+    percent, and rejected. Turning by 10 degrees over the clip brings it under the 3 % bound (the
+    focal-sensitivity check rejects that clip), by 30 degrees well under it."""
     values = {deg: checks.uncertainty_values(_forward_model(deg), True)["focal_uncertainty_pct"] for deg in (0, 10, 30)}
     assert values[0] > 20.0
     assert 1.0 < values[10] < 3.0
@@ -223,12 +221,11 @@ def test_noise_estimate_corrects_for_the_fit_and_unknown_covariance_is_infinite(
 
 def test_sparse_model_with_one_frame_flipped_is_rejected_by_each_new_check(tmp_path: Path):
     """static-wide, seed 1, SIFT on 2x-upsampled frames: the global mapper places frame 7 (12 points) 160 deg
-    off, and its model passes registration, reprojection, pair consistency (0.92) and mapper agreement
-    (1.0: the incremental witness did not register frame 7); sfm version 11 accepted it at AUC@3 75.0. With
-    the new checks off the stage still accepts it (the provocation holds); each of them alone rejects it:
-    its rotation uncertainty (about 2.1 degrees for frame 7, at most 0.6 for every correct static-wide
-    model), its direction uncertainty (1.6 degrees, at most 0.4), or the witness's coverage (6 of 8 frames;
-    off by default)."""
+    off, and its model passes registration, reprojection, pair consistency and mapper agreement (the
+    incremental witness did not register frame 7). With the uncertainty and coverage checks off the stage
+    accepts it (the provocation holds); each of them alone rejects it: its rotation uncertainty, its
+    direction uncertainty, or the witness's coverage (off by default). Right static-wide models score well
+    under the 1 degree bounds (docs/benchmarks.md)."""
     from test_sfm import _eval, _run
 
     from annotate.synth.writer import synth_clip

@@ -10,8 +10,8 @@ import numpy as np
 from stages.common.usac import find_essential, find_fundamental, find_homography
 from stages.matches.verify import VerifyParams, epipolar_inliers, verify_pair
 
-#: 633 putative matches (SIFT + KLT) of two consecutive frames of a 200-frame static-orbit render (generator
-#: version 3, seed 0), pixels; OpenCV 5.1's USAC_MAGSAC fundamental matrix raises on them for every seed
+#: putative matches (SIFT + KLT) of two consecutive frames of a 200-frame static-orbit render (seed 0),
+#: pixels; OpenCV 5.1's USAC_MAGSAC fundamental matrix raises on them for every seed
 PAIR = Path(__file__).parent / "data" / "usac_assertion_pair.npz"
 
 

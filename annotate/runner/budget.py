@@ -6,8 +6,8 @@ machine out of memory. Ray does the same from the same requests (:meth:`stages.b
 A task starts when its memory fits beside what is in flight (or nothing is in flight: a task that asks for
 more memory than the machine has runs alone rather than never) and at least one CPU is free. It is granted
 the CPUs it asks for, or the whole CPUs that are free when fewer are: a stage asking for 2 threads while a
-1-CPU task holds one of 2 cores runs on 1 thread rather than leaving that core idle until both are free.
-Waiting for the whole request made ``make run`` take 110-116 s instead of 73 s on 2 cores. The thread count
+1-CPU task holds one of 2 cores runs on 1 thread rather than leaving that core idle until both are free
+(waiting for the whole request is much slower: docs/benchmarks.md). The thread count
 is not part of what a task computes: the matches stage writes identical matches on 1 and 2 threads (tested),
 and COLMAP's models on 2 threads vary from run to run anyway. A stage set to 1 thread always gets 1 and
 stays bit-reproducible.
