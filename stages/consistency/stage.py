@@ -43,9 +43,11 @@ class Config(StageConfig):
     reproj_tol: float = 2.0  #: largest forward-backward reprojection distance, pixels
     min_agree: int = 2  #: neighbours that must agree (capped at the neighbours a frame has; 2 frames -> 1)
     num_neighbours: int = 8  #: neighbours per frame, nearest camera centres first (0 = all frames)
-    min_agree_with_movers: int = 4  #: min_agree for clips with movers (masks stage, or a Dynamic pre-filter verdict)
+    #: min_agree for clips with movers (masks stage, or a Dynamic pre-filter verdict): missed movers can look
+    #: static over a few nearby frames
+    min_agree_with_movers: int = 4
     movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
-    min_valid_fraction: float = 0.05  #: clips with fewer valid pixels are rejected
+    min_valid_fraction: float = 0.05  #: share of valid pixels under which a clip is rejected (the paper's 5 %)
 
     def __post_init__(self) -> None:
         if self.rel_depth_tol <= 0 or self.reproj_tol <= 0 or self.min_agree < 1 or self.min_agree_with_movers < 1:

@@ -40,7 +40,7 @@ class Config(StageConfig):
     model_dir: str | None = None  #: trained model directory (annotate classifier train); None = rules only
     default_dynamics: Literal["static", "dynamic"] = "static"  #: scene kind when no prefilter verdict exists
     min_registered_ratio: float = 0.995  #: reject below this share of registered frames (paper: 99.5%)
-    fov_min_deg: float = 30.0  #: reject a field of view below this, degrees
+    fov_min_deg: float = 30.0  #: reject a field of view below this, degrees (the paper's plausible range)
     fov_max_deg: float = 120.0  #: reject a field of view above this, degrees
     max_distortion_ratio: float = 0.1  #: reject a larger sfm distortion ratio
     deciding_features: int = 3  #: how many deciding features a rejection reason names

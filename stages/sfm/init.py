@@ -4,8 +4,7 @@ An :class:`Initialiser` returns, for the clip's frames, camera-from-world poses 
 intrinsics (OUR convention: pixel centres at integers) at ingest's frame size, with a per-frame flag of which
 frames it knows. Used (a) when essential-matrix RANSAC yields too few inliers for an initial pair, or when the
 mapper fails (``init = "auto"``), or always (``init = "feed-forward"``); (b) for known intrinsics
-(``intrinsics = "reference"``). A feed-forward network (VGGT) is one future implementation; the one shipped
-here reads a reference scene in the unified layout.
+(``intrinsics = "reference"``). Backend ``reference`` reads a reference scene in the unified layout.
 """
 
 from __future__ import annotations
