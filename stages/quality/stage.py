@@ -27,7 +27,7 @@ from stages.common.colmap_logs import route_colmap_logs
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
 from stages.registry import register
 
-if TYPE_CHECKING:  # XGBoost, CatBoost and skops take ~3.5 s to import: only a stage with a model needs them
+if TYPE_CHECKING:  # XGBoost, CatBoost and skops take seconds to import: only a stage with a model needs them
     from classifiers.ensemble import QualityModel
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,7 @@ class Config(StageConfig):
     model_dir: str | None = None  #: trained model directory (annotate classifier train); None = rules only
     default_dynamics: Literal["static", "dynamic"] = "static"  #: scene kind when no prefilter verdict exists
     min_registered_ratio: float = 0.995  #: reject below this share of registered frames (paper: 99.5%)
-    fov_min_deg: float = 30.0  #: reject a field of view below this, degrees
+    fov_min_deg: float = 30.0  #: reject a field of view below this, degrees (the paper's plausible range)
     fov_max_deg: float = 120.0  #: reject a field of view above this, degrees
     max_distortion_ratio: float = 0.1  #: reject a larger sfm distortion ratio
     deciding_features: int = 3  #: how many deciding features a rejection reason names
