@@ -24,7 +24,7 @@ import numpy as np
 
 GOOD = (3.0, 1.0, 2.0)
 BAD = (30.0, 10.0, 0.0)
-SHARED = Path("../shared/data")
+SHARED = Path("../shared/data").resolve()
 
 
 def run(workdir: Path, sources: list[Path], stages: str, configs: dict) -> list[dict]:

@@ -12,7 +12,7 @@ SFM = register_schema(
         pa.field("mapper", pa.string()),  # "incremental" | "global" | "two-view" | "initialiser" (seeded cameras)
         pa.field("init", pa.string()),  # "essential" | "feed-forward:<backend>"
         pa.field("init_reason", pa.string()),  # why the initialiser ran: always | few_inliers | mapper_failed |
-        # focal_unobservable (null: it did not)
+        # mapper_disagrees | focal_unobservable (null: it did not)
         pa.field("intrinsics_source", pa.string()),  # "estimated" | "input" (the input's calibration) | "reference"
         pa.field("focal_source", pa.string()),  # estimated | input | reference | initialiser (its prior, held)
         pa.field("focal_prior_px", pa.float64()),  # the initialiser's focal length the model started from

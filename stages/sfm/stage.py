@@ -214,9 +214,13 @@ FOCAL_CHECKS = ("focal_sensitivity", "focal_uncertainty_pct", "fov_deg")
 
 
 def _init_reason(failed_check: str, focal_estimated: bool) -> str | None:
-    """Why an initialiser gets a clip whose essential-matrix model failed ``failed_check`` (None: it does not)."""
+    """Why an initialiser gets a clip whose essential-matrix model failed ``failed_check`` (None: it does not).
+    A model its two-view geometry or the other mapper disagrees with is wrong; the initialiser's cameras
+    are then a second, independent witness (``initialiser_rotation_deg``)."""
     if failed_check == "registered_ratio":
         return "mapper_failed"
+    if failed_check in ("pair_consistency", "mapper_agreement"):
+        return "mapper_disagrees"
     if focal_estimated and failed_check in FOCAL_CHECKS:
         return "focal_unobservable"
     return None
