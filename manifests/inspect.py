@@ -20,13 +20,16 @@ from manifests.parquet_io import latest_rows, manifest_dir, part_files, read_par
 from manifests.schema import TIMING_COLUMNS, SchemaError, get_schema, registered_stages
 
 
-def stages_in(workdir: Path) -> list[str]:
+def stages_in(workdir: Path, order: Sequence[str] = ()) -> list[str]:
+    """Stages with part files: those named in ``order`` first, in its order (e.g. the DAG's), then the
+    others with a registered schema, then the rest, alphabetically."""
     root = Path(workdir) / "manifests"
     if not root.is_dir():
         return []
     present = {p.name for p in root.iterdir() if p.is_dir() and part_files(workdir, p.name)}
-    known = [s for s in registered_stages() if s in present]
-    return known + sorted(present - set(known))
+    first = [s for s in order if s in present]
+    known = [s for s in registered_stages() if s in present and s not in first]
+    return first + known + sorted(present - set(first) - set(known))
 
 
 def current_rows(workdir: Path, stage: str) -> pa.Table:
@@ -41,6 +44,17 @@ def current_rows(workdir: Path, stage: str) -> pa.Table:
 
 
 @dataclass(frozen=True)
+class ReasonCount:
+    """Rows of one status that share a reason code (None: rows written before codes existed), with the
+    readable reason (or error) of the first of them as an example."""
+
+    code: str | None
+    status: str
+    count: int
+    example: str
+
+
+@dataclass(frozen=True)
 class StageStatus:
     stage: str
     ok: int
@@ -49,6 +63,7 @@ class StageStatus:
     seconds: float
     top_failures: list[tuple[str, int]]
     top_rejections: list[tuple[str, int]]
+    top_reasons: list[ReasonCount]  # failed and rejected rows by code, most frequent first
 
 
 def stage_status(workdir: Path, stage: str, top: int = 3) -> StageStatus:
@@ -56,6 +71,15 @@ def stage_status(workdir: Path, stage: str, top: int = 3) -> StageStatus:
     counts = Counter(r["status"] for r in rows)
     fails = Counter(f"{r['error_type']}: {r['error']}"[:160] for r in rows if r["status"] == "failed")
     rejs = Counter((r["reason"] or "")[:160] for r in rows if r["status"] == "rejected")
+    by_code: Counter = Counter()
+    example: dict[tuple[str | None, str], str] = {}
+    for r in rows:
+        if r["status"] in ("failed", "rejected"):
+            key = (r["reason_code"], r["status"])
+            by_code[key] += 1
+            text = f"{r['error_type']}: {r['error']}" if r["status"] == "failed" else r["reason"] or ""
+            example.setdefault(key, text[:160])
+    reasons = [ReasonCount(code, status, n, example[(code, status)]) for (code, status), n in by_code.most_common(top)]
     return StageStatus(
         stage,
         counts["ok"],
@@ -64,6 +88,7 @@ def stage_status(workdir: Path, stage: str, top: int = 3) -> StageStatus:
         round(sum(r["seconds"] for r in rows), 3),
         fails.most_common(top),
         rejs.most_common(top),
+        reasons,
     )
 
 

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping
 import pyarrow as pa
 
 #: Schema version of a stage that declares none of its own.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: Columns that differ between two runs of the same work; ignored when comparing runs.
 TIMING_COLUMNS = ("started_at", "seconds", "host")
@@ -36,6 +36,8 @@ COMMON_FIELDS: tuple[pa.Field, ...] = (
     pa.field("source", pa.string(), nullable=False),
     pa.field("status", pa.string(), nullable=False),
     pa.field("reason", pa.string()),
+    # stable code of a rejection or failure, "<stage>.<what>" (e.g. sfm.focal_sensitivity); null on most ok rows
+    pa.field("reason_code", pa.string()),
     pa.field("error_type", pa.string()),
     pa.field("error", pa.string()),
     pa.field("artifact_dir", pa.string()),  # relative to the workdir; null when nothing was written

@@ -5,7 +5,8 @@ runs it.
 
 Failures are exceptions (subclasses of :class:`StageError` where the stage can name the cause); the
 runner turns any exception into a ``failed`` row. Verdicts ("this clip is not good enough") are
-returned as ``StageResult(Status.REJECTED, reason=...)``.
+returned as ``StageResult(Status.REJECTED, reason=...)``. Every rejected and failed row carries a stable
+``reason_code``, ``<stage>.<what>`` (:meth:`Stage.reason_code`, :attr:`StageError.code`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import abc
 import dataclasses
 import hashlib
 import json
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -26,6 +28,7 @@ import pyarrow as pa
 from manifests.schema import Status
 
 __all__ = [
+    "REASON_CODE",
     "ClipInput",
     "ConfigError",
     "Resources",
@@ -35,11 +38,26 @@ __all__ = [
     "StageError",
     "StageResult",
     "Status",
+    "failure_code",
 ]
 
 
 class StageError(Exception):
-    """Base of the typed errors a stage raises; the runner records the class name and message."""
+    """Base of the typed errors a stage raises; the runner records the class name and message, and
+    ``<stage>.<code>`` as the failed row's ``reason_code``."""
+
+    #: the failure's code within its stage (lower case, digits and underscores)
+    code: ClassVar[str] = "error"
+
+
+#: A reason code: ``<stage>.<what>``, lower case, digits and underscores.
+REASON_CODE = re.compile(r"[a-z][a-z0-9_]*\.[a-z0-9_]+")
+
+
+def failure_code(stage: str, exc: BaseException) -> str:
+    """The ``reason_code`` of a row that failed with ``exc``: ``<stage>.<exc.code>`` for a
+    :class:`StageError`, else ``<stage>.error``."""
+    return f"{stage}.{exc.code if isinstance(exc, StageError) else StageError.code}"
 
 
 class ConfigError(ValueError):
@@ -172,15 +190,17 @@ class ClipInput:
 
 @dataclass
 class StageResult:
-    """What ``process`` returns: a status, a reason for a rejection, and the stage's own columns."""
+    """What ``process`` returns: a status, a reason for a rejection, the stage's own columns, and the
+    reason's stable code (``<stage>.<what>``; see :meth:`Stage.reason_code` for a rejection without one)."""
 
     status: Status = Status.OK
     reason: str | None = None
     columns: dict[str, Any] = field(default_factory=dict)
+    reason_code: str | None = None
 
     @classmethod
-    def rejected(cls, reason: str, **columns: Any) -> StageResult:
-        return cls(Status.REJECTED, reason, dict(columns))
+    def rejected(cls, reason: str, *, reason_code: str | None = None, **columns: Any) -> StageResult:
+        return cls(Status.REJECTED, reason, dict(columns), reason_code)
 
 
 @dataclass(frozen=True)
@@ -220,6 +240,8 @@ class Stage(abc.ABC):
     Config: ClassVar[type[StageConfig]] = StageConfig
     resources: ClassVar[Resources] = Resources()
     schema: ClassVar[pa.Schema]
+    #: The codes this stage's rejections carry, each with what it means (docs/configuration.md lists them).
+    reason_codes: ClassVar[Mapping[str, str]] = {}
 
     def __init__(self, config: StageConfig | None = None) -> None:
         config = self.Config() if config is None else config
@@ -252,6 +274,14 @@ class Stage(abc.ABC):
         """What besides the config decides this stage's output (e.g. the content hash of a model the
         config points at); part of the config hash, so changing it reruns the stage. Default: nothing."""
         return {}
+
+    def reason_code(self, result: StageResult) -> str | None:
+        """The ``reason_code`` of ``result``'s row: the result's own, else ``<stage>.rejected`` for a
+        rejection (a stage whose rows name the deciding check in a column derives the code from it), else
+        None."""
+        if result.reason_code is not None or Status(result.status) != Status.REJECTED:
+            return result.reason_code
+        return f"{self.name}.rejected"
 
     def outputs_present(self, workdir: Path, row: Mapping[str, Any]) -> bool:
         """Whether an ``ok`` row's outputs outside the workdir's artifact tree still exist (e.g. an

@@ -29,6 +29,8 @@ GATE = register_schema("gate", [pa.field("passed", pa.bool_())])
 class PlantedError(StageError):
     """Raised on purpose for sources whose path contains ``fail_on``."""
 
+    code = "planted"
+
 
 @dataclass(frozen=True)
 class ColorConfig(StageConfig):
@@ -36,6 +38,7 @@ class ColorConfig(StageConfig):
     sleep: float = 0.0  #: seconds per clip, to make runs long enough to kill
     fail_on: str = ""
     reject_on: str = ""
+    reject_code: str = ""  #: the rejection's reason code (empty: none given)
     crash_on: str = ""  #: kill the worker process (as a segfault in native code would)
     cpus: float = 1.0  #: the task's cpus request
     memory_mb: int = 100  #: the task's memory request
@@ -82,7 +85,7 @@ class ColorStats(Stage):
         if cfg.fail_on and cfg.fail_on in clip.source:
             raise PlantedError(f"planted failure for {clip.source}")
         if cfg.reject_on and cfg.reject_on in clip.source:
-            return StageResult.rejected("planted rejection")
+            return StageResult.rejected("planted rejection", reason_code=cfg.reject_code or None)
         if cfg.crash_on and cfg.crash_on in clip.source:
             os._exit(3)
         time.sleep(cfg.sleep)

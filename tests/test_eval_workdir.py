@@ -11,6 +11,7 @@ from runner_helpers import write_list
 
 from annotate.cli import main
 from annotate.synth.writer import synth_clip
+from manifests.parquet_io import read_latest
 
 
 @pytest.mark.slow
@@ -31,6 +32,9 @@ def test_workdir_eval_reports_yield_and_camera_accuracy(tmp_path, capsys):
     assert ok["auc30"] >= 95 and ok["auc3"] >= 60
     assert ok["delta125"] is None  # sfm gives no depth
     assert bad["stage"] == "ingest" and bad["auc3"] is None
+    for stage in ("ingest", "matches", "sfm"):
+        for r in read_latest(wd, stage).to_pylist():
+            assert (r["reason_code"] is None) == (r["status"] == "ok"), (stage, r["status"], r["reason"])
     assert main(["-q", "eval", "--workdir", str(wd), "--gt", str(tmp_path / "s" / "gt")]) == 0
     out = capsys.readouterr().out
     assert "yield: 1 of 2 clips accepted; stopped at ingest: 1" in out and "MediaNotFound" in out

@@ -120,16 +120,26 @@ def test_bad_inputs_each_give_a_row_and_the_run_goes_on(shared_data, tmp_path):
         "empty_dir": "EmptyMedia",
         "doc.txt": "UnsupportedMedia",
     }
+    codes = {
+        "MediaNotFound": "ingest.media_not_found",
+        "EmptyMedia": "ingest.empty_media",
+        "CorruptMedia": "ingest.corrupt_media",
+        "UnsupportedMedia": "ingest.unsupported_media",
+    }
     for name, err in expect_failed.items():
         r = row(name)
         assert r["status"] == "failed", (name, r)
         assert r["error_type"] in (err if isinstance(err, tuple) else (err,)), (name, r["error_type"], r["error"])
         assert r["error"] and "\n" not in r["error"]
+        assert r["reason_code"] == codes[r["error_type"]], (name, r["reason_code"])
     for name in ("one_frame.mp4", "single"):
         assert row(name)["status"] == "rejected" and "at least 2" in row(name)["reason"], name
+        assert row(name)["reason_code"] == "ingest.too_few_frames", name
     # the duplicate line: its own rejected row, naming the first line
     dups = [r for r in read_latest(tmp_path / "w", "ingest").to_pylist() if r["reason"] and "duplicate" in r["reason"]]
-    assert len(dups) == 1 and "line 3" in dups[0]["reason"]
+    assert len(dups) == 1 and "line 3" in dups[0]["reason"] and dups[0]["reason_code"] == "ingest.duplicate"
+    every = read_latest(tmp_path / "w", "ingest").to_pylist()
+    assert all(r["reason_code"] for r in every if r["status"] != "ok") and len(every) == 11
     assert "corrupt" in row("has_corrupt")["error"].lower() or "frame001" in row("has_corrupt")["error"]
 
 

@@ -21,7 +21,7 @@ from stages.prefilter.heuristic.parallax import (
     parallax_scores,
 )
 from stages.prefilter.prompt import PROMPT, InvalidAnswer, parse_answer
-from stages.prefilter.stage import Config
+from stages.prefilter.stage import Config, PrefilterStage
 
 SHOT_STARTS = [0, 30, 76, 137, 187, 242]
 SHARED = {
@@ -161,7 +161,8 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
         assert by[p]["classification"] == meta["expected_verdict"], (p, by[p]["reason"])
     assert by["static-camera-dynamic"]["scene_dynamics"] == "Dynamic"
     assert {p: by[p]["reason_code"] for p in CODES} == CODES
-    assert {r["schema_version"] for r in by.values()} == {2}
+    assert all(r["reason_code"] in PrefilterStage.reason_codes for r in by.values() if r["status"] != "ok")
+    assert {r["schema_version"] for r in by.values()} == {3}
     assert by["shot-cut"]["cut_frames"] == [18]
     for p in ("fast-pan", "occluder", "dissolve"):  # continuous footage, or a gradual transition: no cut
         assert by[p]["cut_frames"] == [] and by[p]["n_cuts"] == 0, (p, by[p]["reason"])

@@ -207,6 +207,8 @@ def test_stage_through_the_runner(vlm, tmp_path, monkeypatch):
     assert rows[0]["classification"] == "ACCEPT" and rows[0]["n_frames_sent"] == 4 and rows[0]["backend"] == "openai"
     assert rows[1]["classification"] == "REJECT_SOFT" and rows[1]["reason"].startswith("REJECT_SOFT")
     assert rows[2]["error_type"] == "InvalidAnswer" and "not JSON" in rows[2]["error"]
+    codes = [r["reason_code"] for r in rows]
+    assert codes == ["prefilter.accept", "prefilter.vlm_reject_soft", "prefilter.invalid_answer"]
     assert len(rows[2]["error"]) < 600  # raw text truncated in the message ...
     raw = (tmp_path / "w" / "clips" / rows[2]["clip_id"] / "logs" / RAW_ANSWER_FILE).read_text()
     assert raw == "not json at all " * 40  # ... and kept whole

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from annotate.commands.common import add_workdir, workdir_of
+
 log = logging.getLogger(__name__)
 
 _TRUE, _FALSE = {"1", "good", "true", "yes", "accept"}, {"0", "bad", "false", "no", "reject"}
@@ -55,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     lab.add_argument("--delta-min", type=float, default=99.0, help="depth δ<1.25 (percent) a good clip reaches")
     lab.set_defaults(func=labels)
     r = cs.add_parser("review", help="a static HTML page to look at and label clips")
-    r.add_argument("workdir")
+    add_workdir(r)
     r.add_argument("--out", required=True)
     r.add_argument("--max-clips", type=int, default=200)
     r.set_defaults(func=review)
@@ -209,7 +211,7 @@ def review(args: argparse.Namespace) -> int:
     from classifiers.review import ReviewClip, render_review
     from stages.common.layout import is_scene_dir, read_scene
 
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args)
     clips = []
     for clip_id, row in sorted(quality_rows(workdir).items(), key=lambda kv: kv[1]["source"])[: args.max_clips]:
         if not row.get("scene_dir"):

@@ -22,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--pred", type=Path, metavar="DIR", help="a predicted scene or a folder of them")
-    src.add_argument("--workdir", type=Path, metavar="W", help="a pipeline work directory (all clips, yield)")
+    src.add_argument("-w", "--workdir", type=Path, metavar="W", help="a pipeline work directory (all clips, yield)")
     p.add_argument("--gt", type=Path, required=True, metavar="DIR", help="a GT scene or a folder of them")
     p.add_argument("--clip", default=None, metavar="ID", help="only this clip (predicted scene dir name)")
     p.add_argument("--json", action="store_true", help="one JSON object per clip per line")

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from annotate.commands.common import add_workdir, workdir_of
 from manifests.inspect import column_stats, current_rows, query, stages_in, validate_stage
 from manifests.parquet_io import compact
 
@@ -17,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     msub = p.add_subparsers(dest="manifest_command", metavar="ACTION", required=True)
 
     show = msub.add_parser("show", help="print the current row of every clip for a stage")
-    show.add_argument("workdir")
+    add_workdir(show)
     show.add_argument("stage")
     show.add_argument("--columns", help="comma-separated columns to print")
     show.add_argument("--limit", type=int, default=50)
@@ -25,24 +26,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     show.set_defaults(func=_show)
 
     stats = msub.add_parser("stats", help="column statistics of a stage's current rows")
-    stats.add_argument("workdir")
+    add_workdir(stats)
     stats.add_argument("stage")
     stats.add_argument("--json", action="store_true")
     stats.set_defaults(func=_stats)
 
     val = msub.add_parser("validate", help="check part files against the declared schema")
-    val.add_argument("workdir")
+    add_workdir(val)
     val.add_argument("stage", nargs="?", help="default: every stage")
     val.add_argument("--json", action="store_true")
     val.set_defaults(func=_validate)
 
     comp = msub.add_parser("compact", help="merge a stage's part files into one holding only current rows")
-    comp.add_argument("workdir")
+    add_workdir(comp)
     comp.add_argument("stage", nargs="?", help="default: every stage")
     comp.set_defaults(func=_compact)
 
     q = msub.add_parser("query", help='SQL over all stages, e.g. "SELECT status, count(*) FROM ingest GROUP BY status"')
-    q.add_argument("workdir")
+    add_workdir(q)
     q.add_argument("sql")
     q.add_argument("--json", action="store_true", help="print a list of row objects")
     q.set_defaults(func=_query)
@@ -74,7 +75,7 @@ def _check_stage(workdir: Path, stage: str) -> None:
 
 
 def _show(args: argparse.Namespace) -> int:
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args)
     _check_stage(workdir, args.stage)
     rows = current_rows(workdir, args.stage).to_pylist()[: args.limit]
     if args.json:
@@ -90,7 +91,7 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _stats(args: argparse.Namespace) -> int:
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args)
     _check_stage(workdir, args.stage)
     stats = column_stats(current_rows(workdir, args.stage))
     if args.json:
@@ -101,7 +102,7 @@ def _stats(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args, shift="stage")
     stages = [args.stage] if args.stage else stages_in(workdir)
     reports = [validate_stage(workdir, s) for s in stages]
     bad = any(r.problems for r in reports)
@@ -119,7 +120,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _compact(args: argparse.Namespace) -> int:
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args, shift="stage")
     for stage in [args.stage] if args.stage else stages_in(workdir):
         files, rows = compact(workdir, stage)
         print(f"{stage}: {files} file(s) -> 1, {rows} row(s)")
@@ -130,7 +131,7 @@ def _query(args: argparse.Namespace) -> int:
     from annotate.cli import CLIError
 
     try:
-        table = query(Path(args.workdir), args.sql)
+        table = query(workdir_of(args), args.sql)
     except Exception as exc:  # duckdb raises its own error hierarchy for bad SQL
         raise CLIError(f"query failed: {exc}") from exc
     rows = table.to_pylist()

@@ -1,43 +1,65 @@
-"""``annotate status WORKDIR``: per stage ok / rejected / failed counts, time spent, top reasons."""
+"""``annotate status -w W``: per stage in DAG order, ok / rejected / failed counts, time spent, and the top
+reasons of rejected and failed rows grouped by reason code."""
 
 from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from annotate.commands.common import add_workdir, workdir_of
 from manifests.inspect import stage_status, stages_in
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("status", help="per-stage counts and top failure reasons of a workdir")
-    p.add_argument("workdir")
+    p = sub.add_parser("status", help="per-stage counts and top reasons (by code) of a workdir")
+    add_workdir(p)
+    p.add_argument("--top", type=int, default=5, metavar="N", help="reason codes listed per stage (default 5)")
     p.add_argument(
-        "--json", action="store_true", help='print {"<stage>": {"ok": n, "rejected": n, "failed": n, "seconds": s}}'
+        "--json",
+        action="store_true",
+        help='print {"<stage>": {"ok": n, "rejected": n, "failed": n, "seconds": s, "reasons": [{"code", '
+        '"status", "count", "example"}, ...]}} in DAG order',
     )
     p.set_defaults(func=status)
+
+
+def dag_order() -> list[str]:
+    """The registered stages (built-ins) upstream first."""
+    from stages.registry import load_builtin_stages, registered
+
+    load_builtin_stages()
+    return list(registered(()))
 
 
 def status(args: argparse.Namespace) -> int:
     from annotate.cli import CLIError
 
-    workdir = Path(args.workdir)
+    workdir = workdir_of(args)
     if not (workdir / "manifests").is_dir():
         raise CLIError(f"{workdir} has no manifests (not an annotate workdir, or nothing has run yet)")
-    stats = [stage_status(workdir, s) for s in stages_in(workdir)]
+    stats = [stage_status(workdir, s, top=args.top) for s in stages_in(workdir, dag_order())]
     if args.json:
-        print(
-            json.dumps(
-                {s.stage: {"ok": s.ok, "rejected": s.rejected, "failed": s.failed, "seconds": s.seconds} for s in stats}
-            )
-        )
+        out = {
+            s.stage: {
+                "ok": s.ok,
+                "rejected": s.rejected,
+                "failed": s.failed,
+                "seconds": s.seconds,
+                "reasons": [
+                    {"code": r.code, "status": r.status, "count": r.count, "example": r.example} for r in s.top_reasons
+                ],
+            }
+            for s in stats
+        }
+        print(json.dumps(out))
         return 0
     print(f"{'stage':<12} {'ok':>6} {'rejected':>9} {'failed':>7} {'seconds':>10}")
     for s in stats:
         print(f"{s.stage:<12} {s.ok:>6} {s.rejected:>9} {s.failed:>7} {s.seconds:>10.1f}")
-    for s in stats:
-        for reason, n in s.top_failures:
-            print(f"  {s.stage} failed x{n}: {reason}")
-        for reason, n in s.top_rejections:
-            print(f"  {s.stage} rejected x{n}: {reason}")
+    reasons = [(s.stage, r) for s in stats for r in s.top_reasons]
+    if reasons:
+        print("top reasons:")
+        width = max(len(r.code or "-") for _, r in reasons)
+        for stage, r in reasons:
+            print(f"  {stage:<12} {r.status:<8} x{r.count:<5} {r.code or '-':<{width}}  {r.example}")
     return 0

@@ -20,6 +20,7 @@ from typing import Any
 from annotate.runner.budget import add as add_resources
 from annotate.runner.executors import Executor, WorkerLost
 from annotate.runner.progress import Progress
+from annotate.runner.provenance import hash_payload
 from annotate.runner.task import Task, failed_row
 from manifests.parquet_io import read_latest, write_part
 from manifests.schema import COMMON_NAMES, Status, register_schema
@@ -48,18 +49,9 @@ def workdir_lock(workdir: Path) -> Iterator[None]:
 
 
 def stage_hash(stage: Stage, upstream_hashes: Mapping[str, str]) -> str:
-    """Config identity: the stage's name, version, config, :meth:`~stages.base.Stage.identity` and the
-    hashes of the stages it uses."""
-    payload = {
-        "stage": stage.name,
-        "version": stage.version,
-        "config": stage.config.to_dict(),
-        "upstream": dict(upstream_hashes),
-    }
-    identity = stage.identity()
-    if identity:  # only when there is one, so that stages without it keep their hashes
-        payload["identity"] = dict(identity)
-    return stable_hash(payload)
+    """Config identity: the hash of :func:`~annotate.runner.provenance.hash_payload` (the stage's name,
+    version, config, :meth:`~stages.base.Stage.identity` and the hashes of the stages it uses)."""
+    return stable_hash(hash_payload(stage, upstream_hashes))
 
 
 def resolve_dependencies(
@@ -153,6 +145,11 @@ class Driver:
         self.executor = executor
         classes = {n: type(s) for n, s in self.pipeline.items()}
         self.deps, self.hashes = resolve_dependencies(self.pipeline, self.selected, self._has_rows)
+        # what each selected stage's hash covers, for the settings.json of its artifact folders
+        self.payloads = {
+            name: hash_payload(self.pipeline[name], {d: self.hashes[d] for d in self.deps[name]})
+            for name in self.selected
+        }
         self.ancestors = {name: ancestors(name, classes, self.deps) for name in self.pipeline}
         self.writer = _ManifestWriter(self.workdir, flush_seconds, flush_rows)
         self.progress_enabled = progress
@@ -194,7 +191,7 @@ class Driver:
 
     def _task(self, clip: ClipInput, name: str, rows: Mapping[str, Mapping[str, dict[str, Any]]]) -> Task:
         upstream = {dep: rows[dep][clip.clip_id] for dep in self.ancestors[name]}
-        return Task(clip, self.pipeline[name], self.hashes[name], str(self.workdir), upstream)
+        return Task(clip, self.pipeline[name], self.hashes[name], str(self.workdir), upstream, self.payloads[name])
 
     # -- running ------------------------------------------------------------------------------------
     def run(self, clips: Sequence[ClipInput]) -> RunSummary:
@@ -284,7 +281,12 @@ class Driver:
                             log.warning("%s on %s: %s; will retry it alone", task.stage.name, task.clip.source, exc)
                             suspects.append(task)
                             continue
-                        row = failed_row(task, "WorkerLost", f"{exc} (the task was running alone)")
+                        row = failed_row(
+                            task,
+                            "WorkerLost",
+                            f"{exc} (the task was running alone)",
+                            reason_code=f"{task.stage.name}.worker_lost",
+                        )
                     self._record(row, rows, summary, progress)
                     if row["status"] == Status.OK.value:
                         nxt, _ = self._next_stage(task.clip.clip_id, rows)

@@ -17,9 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from annotate.runner.provenance import hash_payload, settings_record, write_settings
 from manifests.parquet_io import rows_to_table
 from manifests.schema import SchemaError, Status, schema_version
-from stages.base import ClipInput, Stage, StageContext, StageResult
+from stages.base import REASON_CODE, ClipInput, Stage, StageContext, StageResult, failure_code
 from stages.common.layout import commit_dir
 
 log = logging.getLogger(__name__)
@@ -34,6 +35,8 @@ class Task:
     config_hash: str
     workdir: str
     upstream_rows: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: what ``config_hash`` covers (annotate.runner.provenance.hash_payload); None: the stage's, without upstream
+    settings: dict[str, Any] | None = None
     #: CPU threads granted when fewer than the stage asks for (the local budget); None: as configured
     threads: int | None = None
 
@@ -79,6 +82,7 @@ def base_row(task: Task, started: dt.datetime, seconds: float) -> dict[str, Any]
         "source": task.clip.source,
         "status": Status.OK.value,
         "reason": None,
+        "reason_code": None,
         "error_type": None,
         "error": None,
         "artifact_dir": None,
@@ -88,11 +92,19 @@ def base_row(task: Task, started: dt.datetime, seconds: float) -> dict[str, Any]
     }
 
 
-def failed_row(task: Task, error_type: str, message: str, started: dt.datetime | None = None, seconds: float = 0.0):
-    """A ``failed`` row with every stage column null."""
+def failed_row(
+    task: Task,
+    error_type: str,
+    message: str,
+    started: dt.datetime | None = None,
+    seconds: float = 0.0,
+    reason_code: str | None = None,
+):
+    """A ``failed`` row with every stage column null; ``reason_code`` defaults to ``<stage>.error``."""
     started = started or dt.datetime.now(dt.UTC)
     row = base_row(task, started, seconds)
-    row.update(status=Status.FAILED.value, error_type=error_type, error=message or error_type)
+    code = reason_code or f"{task.stage.name}.error"
+    row.update(status=Status.FAILED.value, error_type=error_type, error=message or error_type, reason_code=code)
     for name in task.stage.schema.names:
         row.setdefault(name, None)
     return row
@@ -125,20 +137,33 @@ def execute(task: Task) -> dict[str, Any]:
             row.setdefault(name, None)
         row["status"] = Status(result.status).value
         row["reason"] = result.reason
+        row["reason_code"] = _checked_code(task.stage.name, stage.reason_code(result))
         rows_to_table([row], task.stage.schema)  # validates names and types inside the worker
         if any(tmp.iterdir()):
+            payload = task.settings if task.settings is not None else hash_payload(task.stage, {})
+            record = settings_record(payload, task.config_hash, task.clip.clip_id, task.clip.source, task.upstream_rows)
+            write_settings(tmp, record)
             commit_dir(tmp, workdir / rel)
             row["artifact_dir"] = rel
         return row
     except SchemaError as exc:
-        return failed_row(task, "SchemaError", str(exc), started, time.perf_counter() - t0)
+        code = f"{task.stage.name}.schema_error"
+        return failed_row(task, "SchemaError", str(exc), started, time.perf_counter() - t0, code)
     except Exception as exc:  # the stage boundary: any error becomes a failed row
         _write_traceback(clip_dir, task, exc)
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
-        return failed_row(task, type(exc).__name__, message[:2000], started, time.perf_counter() - t0)
+        code = failure_code(task.stage.name, exc)
+        return failed_row(task, type(exc).__name__, message[:2000], started, time.perf_counter() - t0, code)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _checked_code(stage: str, code: str | None) -> str | None:
+    """``code`` when it is None or a well-formed code of ``stage``; else a SchemaError."""
+    if code is not None and not (REASON_CODE.fullmatch(code) and code.startswith(f"{stage}.")):
+        raise SchemaError(f"stage {stage!r} gave reason code {code!r}; codes are '{stage}.<lower_case_words>'")
+    return code
 
 
 def _remove_stale(clip_dir: Path, stage: str) -> None:

@@ -11,8 +11,7 @@ PREFILTER = register_schema(
     [
         pa.field("classification", pa.string()),  # ACCEPT | REJECT_HARD | REJECT_SOFT
         pa.field("verdict_reason", pa.string()),  # the backend's reason (also the row's reason when rejected)
-        pa.field("reason_code", pa.string()),  # first reason's stable code, e.g. prefilter.shot_cut; null for a VLM
-        pa.field("reason_codes", pa.list_(pa.string())),  # every reason's code, in the reason's order
+        pa.field("reason_codes", pa.list_(pa.string())),  # every reason's code, in the reason's order (heuristic)
         pa.field("scene_dynamics", pa.string()),  # Static | Dynamic
         pa.field("backend", pa.string()),  # heuristic | openai | transformers
         pa.field("model", pa.string()),  # VLM model name / path; null for heuristic
@@ -40,5 +39,5 @@ PREFILTER = register_schema(
         pa.field("moving_fraction", pa.float64()),  # per-frame independently moving pixels (configured quantile)
         pa.field("dynamic_dominance", pa.float64()),  # median per-frame moving fraction
     ],
-    version=2,
+    version=3,
 )

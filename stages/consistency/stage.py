@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 class ConsistencyInputError(StageError):
     """The mvs scene has no depth maps."""
 
+    code = "missing_upstream"
+
 
 @dataclass(frozen=True)
 class Config(StageConfig):
@@ -57,6 +59,10 @@ class Config(StageConfig):
         return ConsistencyOptions(self.rel_depth_tol, self.reproj_tol, self.min_agree, self.num_neighbours)
 
 
+#: What each rejection code means.
+REASON_CODES = {"consistency.valid_fraction": "fewer pixels with consistent depth than min_valid_fraction"}
+
+
 @register
 class ConsistencyStage(Stage):
     name = "consistency"
@@ -66,6 +72,7 @@ class ConsistencyStage(Stage):
     Config = Config
     resources = Resources(cpus=1, memory_mb=4096)
     schema = CONSISTENCY
+    reason_codes = REASON_CODES
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg: Config = self.config  # type: ignore[assignment]
@@ -111,6 +118,7 @@ class ConsistencyStage(Stage):
         if frac < cfg.min_valid_fraction:
             return StageResult.rejected(
                 f"{100 * frac:.2f}% of pixels have consistent depth; at least {100 * cfg.min_valid_fraction:g}% needed",
+                reason_code="consistency.valid_fraction",
                 **columns,
             )
         return StageResult(columns=columns)

@@ -28,6 +28,8 @@ GEOMETRY_STAGES = ("consistency", "mvs", "sfm")
 class ExportInputError(StageError):
     """The upstream scenes are missing, unreadable or disagree about their frames."""
 
+    code = "missing_upstream"
+
 
 @dataclass
 class Assembled:

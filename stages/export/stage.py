@@ -99,6 +99,10 @@ class Config(StageConfig):
         return FeatureConfig(seed=self.curation_seed, max_points=self.curation_max_points)
 
 
+#: What each rejection code means.
+REASON_CODES = {"export.too_few_frames": "fewer frames to export than min_frames"}
+
+
 @register
 class ExportStage(Stage):
     name = "export"
@@ -108,6 +112,7 @@ class ExportStage(Stage):
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
     schema = EXPORT
+    reason_codes = REASON_CODES
 
     def export_root(self, workdir: Path) -> Path:
         d = self.config.export_dir
@@ -123,7 +128,10 @@ class ExportStage(Stage):
         got = assemble(ctx, ext)  # ExportInputError (a StageError) when upstream scenes are unusable
         scene = got.scene
         if len(scene) < cfg.min_frames:
-            return StageResult.rejected(f"{len(scene)} frame(s) to export; at least {cfg.min_frames} needed")
+            return StageResult.rejected(
+                f"{len(scene)} frame(s) to export; at least {cfg.min_frames} needed",
+                reason_code="export.too_few_frames",
+            )
         root = self.export_root(ctx.workdir)
         with export_lock(root):
             name = claim_scene_name(root, base_scene_name(clip.source), clip.clip_id)

@@ -42,6 +42,8 @@ from stages.common.geometry import scale_intrinsics
 class CalibrationError(StageError):
     """A calibration file beside the input exists but is malformed or does not fit the images."""
 
+    code = "calibration"
+
 
 @dataclass(frozen=True)
 class Calibration:

@@ -15,11 +15,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stages.base import StageError
+
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".mkv", ".avi", ".webm")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
-class MediaError(Exception):
+class MediaError(StageError):
     """Base of every media failure. ``str(err)`` is one line: ``"<reason> (<path>)"``.
 
     Attributes:
@@ -39,17 +41,25 @@ class MediaError(Exception):
 class MediaNotFound(MediaError):
     """The path does not exist."""
 
+    code = "media_not_found"
+
 
 class EmptyMedia(MediaError):
     """Zero-byte file, empty folder, or a video without a single decodable frame."""
+
+    code = "empty_media"
 
 
 class CorruptMedia(MediaError):
     """Truncated or corrupt video, or an unreadable image inside a folder."""
 
+    code = "corrupt_media"
+
 
 class UnsupportedMedia(MediaError):
     """Not a video, an unknown extension, or a folder without image files."""
+
+    code = "unsupported_media"
 
 
 @dataclass(frozen=True)

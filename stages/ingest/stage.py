@@ -34,7 +34,9 @@ log = logging.getLogger(__name__)
 
 
 class IngestError(StageError):
-    """The source cannot be read (missing, empty, corrupt or unsupported)."""
+    """Frames of a readable source could not be decoded or written."""
+
+    code = "frame_io"
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,13 @@ class Config(StageConfig):
             raise ValueError("ingest: stride, max_frames, min_frames must be >= 1 and max_side >= 16")
 
 
+#: What each rejection code means.
+REASON_CODES = {
+    "ingest.duplicate": "the input list names this source on an earlier line",
+    "ingest.too_few_frames": "fewer frames in the source, or sampled from it, than min_frames",
+}
+
+
 @register
 class IngestStage(Stage):
     name = "ingest"
@@ -67,6 +76,7 @@ class IngestStage(Stage):
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
     schema = INGEST
+    reason_codes = REASON_CODES
 
     def _indices(self, n_frames: int, fps: float | None) -> tuple[list[int], float | None]:
         cfg = self.config
@@ -83,7 +93,9 @@ class IngestStage(Stage):
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
         if clip.duplicate_of is not None:
-            return StageResult.rejected(f"duplicate of line {clip.duplicate_of} of {clip.list_file}")
+            return StageResult.rejected(
+                f"duplicate of line {clip.duplicate_of} of {clip.list_file}", reason_code="ingest.duplicate"
+            )
         info = probe(clip.source)  # MediaError subclasses name the problem; the runner records them
         columns: dict[str, Any] = {
             "source_kind": info.kind,
@@ -98,7 +110,9 @@ class IngestStage(Stage):
         }
         if info.n_frames < cfg.min_frames:
             return StageResult.rejected(
-                f"{info.n_frames} frame(s) in the source; at least {cfg.min_frames} needed", **columns
+                f"{info.n_frames} frame(s) in the source; at least {cfg.min_frames} needed",
+                reason_code="ingest.too_few_frames",
+                **columns,
             )
         indices, eff_fps = self._indices(info.n_frames, info.fps)
         frames_dir = ctx.artifact_dir / "frames"
@@ -131,7 +145,9 @@ class IngestStage(Stage):
         )
         if len(entries) < cfg.min_frames:
             return StageResult.rejected(
-                f"only {len(entries)} frames sampled; at least {cfg.min_frames} needed", **columns
+                f"only {len(entries)} frames sampled; at least {cfg.min_frames} needed",
+                reason_code="ingest.too_few_frames",
+                **columns,
             )
         return StageResult(columns=columns)
 

@@ -28,6 +28,8 @@ CATEGORIES = (
 class DetectorUnavailable(StageError):
     """The Grounding DINO weights directory is missing or cannot be loaded."""
 
+    code = "detector_unavailable"
+
 
 def text_prompt(categories: tuple[str, ...] = CATEGORIES) -> str:
     """Grounding DINO's prompt format: lower-case phrases each ended by a period."""

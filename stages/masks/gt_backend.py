@@ -21,6 +21,8 @@ from stages.base import StageError
 class MissingGroundTruth(StageError):
     """No GT masks for this clip, or none for one of its frames."""
 
+    code = "missing_ground_truth"
+
 
 def clip_name(source: str) -> str:
     p = Path(source)

@@ -22,6 +22,8 @@ from stages.matches.sift import detect as sift_detect
 class MissingWeightsError(StageError):
     """A learned backend was selected but its local weight file is not configured or not found."""
 
+    code = "missing_weights"
+
 
 @dataclass(frozen=True)
 class LightGlueParams:

@@ -41,6 +41,8 @@ BACKENDS = ("sift", "klt", "lightglue")
 class MatchesInputError(StageError):
     """The ingest (or masks) artifacts this stage reads are missing or unreadable."""
 
+    code = "missing_upstream"
+
 
 @dataclass(frozen=True)
 class Config(StageConfig):
@@ -153,6 +155,10 @@ def verify_merged(
     return empty, TwoView(np.zeros(0, bool), None, 0.0)
 
 
+#: What each rejection code means.
+REASON_CODES = {"matches.no_verified_pair": "no image pair passed geometric verification"}
+
+
 @register
 class MatchesStage(Stage):
     name = "matches"
@@ -162,6 +168,7 @@ class MatchesStage(Stage):
     Config = Config
     resources = Resources(cpus=2, memory_mb=3072)
     schema = MATCHES
+    reason_codes = REASON_CODES
 
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.threads))
@@ -298,5 +305,5 @@ class MatchesStage(Stage):
         }
         log.info("%s: %d pairs, %d verified, %d tracks", clip.clip_id, columns["pairs"], len(verified), stats.n_tracks)
         if n < 2 or not verified:
-            return StageResult.rejected("no verified image pair", **columns)
+            return StageResult.rejected("no verified image pair", reason_code="matches.no_verified_pair", **columns)
         return StageResult(columns=columns)

@@ -33,6 +33,8 @@ _FIX = "install pycolmap-cuda12 (instead of pycolmap) on a machine with a CUDA G
 class ColmapUnavailableError(StageError):
     """pycolmap here cannot run dense stereo (no CUDA build, or no GPU)."""
 
+    code = "colmap_unavailable"
+
 
 class ColmapRunError(StageError):
     """COLMAP's undistortion or PatchMatch stereo failed or produced no depth maps."""

@@ -170,6 +170,14 @@ def _write_dense(d: Path, names: list[str], normals: np.ndarray, costs: np.ndarr
         np.savez_compressed(d / f"{Path(name).stem}.npz", **arrays)
 
 
+#: What each rejection code means.
+REASON_CODES = {
+    "mvs.mixed_sizes": "the registered frames differ in size",
+    "mvs.too_few_frames": "fewer than 2 registered frames",
+    "mvs.no_depth": "dense stereo found no depth in any frame",
+}
+
+
 @register
 class MVSStage(Stage):
     name = "mvs"
@@ -179,6 +187,7 @@ class MVSStage(Stage):
     Config = Config
     resources = Resources(cpus=1, gpus=0, memory_mb=4096)
     schema = MVS
+    reason_codes = REASON_CODES
 
     def task_resources(self) -> Resources:
         """CPU threads as configured (0: the class's cpus); a GPU when the backend needs one (COLMAP's
@@ -201,13 +210,18 @@ class MVSStage(Stage):
             # a photo collection with one camera per frame: the PatchMatch sweeps stack source views of one size
             return StageResult.rejected(
                 f"frames differ in size ({len(sizes)} sizes); dense stereo here needs frames of one size",
+                reason_code="mvs.mixed_sizes",
                 n_frames=len(scene),
             )
         h, w = scene.images[0].shape[:2]
         masks = load_masks(ctx.upstream_dirs["masks"] / "masks" if "masks" in ctx.upstream_dirs else None, scene)
         columns: dict[str, Any] = {"backend": cfg.backend, "n_frames": len(scene), "width": w, "height": h}
         if len(scene) < 2:
-            return StageResult.rejected(f"{len(scene)} registered frame(s); dense stereo needs at least 2", **columns)
+            return StageResult.rejected(
+                f"{len(scene)} registered frame(s); dense stereo needs at least 2",
+                reason_code="mvs.too_few_frames",
+                **columns,
+            )
         sources, ranges, how = plan_views(scene, sfm_dir / "sparse", cfg)
         columns.update(
             view_selection=how,
@@ -274,5 +288,7 @@ class MVSStage(Stage):
             100 * has.mean(),
         )
         if not has.any():
-            return StageResult.rejected("dense stereo found no depth in any frame", **columns)
+            return StageResult.rejected(
+                "dense stereo found no depth in any frame", reason_code="mvs.no_depth", **columns
+            )
         return StageResult(columns=columns)

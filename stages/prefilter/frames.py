@@ -16,6 +16,8 @@ from stages.base import StageError
 class MissingFrames(StageError):
     """ingest's frames.json or a frame it lists is missing or unreadable."""
 
+    code = "missing_frames"
+
 
 def read_entries(ingest_dir: Path) -> list[dict[str, Any]]:
     """ingest's frames.json: per frame {name, source, width, height, scale}."""

@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 class EndpointError(StageError):
     """The endpoint failed (after retries), refused the request, or sent a reply that is not a chat completion."""
 
+    code = "endpoint"
+
 
 def encode_jpeg(rgb: np.ndarray, max_side: int, quality: int) -> str:
     """A data URL (``data:image/jpeg;base64,...``) of RGB uint8 (H, W, 3) shrunk to ``max_side``."""

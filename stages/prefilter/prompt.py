@@ -77,6 +77,8 @@ _FENCE = re.compile(r"^\s*```(?:json)?\s*(.*?)\s*```\s*$", re.DOTALL)
 class InvalidAnswer(StageError):
     """The model's reply is not a JSON object of the schema; ``raw`` keeps the reply as received."""
 
+    code = "invalid_answer"
+
     def __init__(self, problem: str, raw: str, max_chars: int = 300) -> None:
         shown = raw if len(raw) <= max_chars else raw[:max_chars] + f"... [{len(raw)} chars]"
         super().__init__(f"{problem}; raw answer: {shown!r}")

@@ -9,8 +9,9 @@ dynamics Static / Dynamic) from one of three backends (``Config.backend``):
   ``n_frames`` frames as images) (:mod:`.openai_backend`);
 - ``transformers``: a local VLM directory (:mod:`.transformers_backend`).
 
-A non-ACCEPT verdict is a rejection (the row keeps every column); the heuristic backend gives each reason a
-stable code (``reason_code``: the first; ``reason_codes``: all, :class:`~stages.prefilter.reasons.ReasonCode`). A VLM answer that does not match the
+A non-ACCEPT verdict is a rejection (the row keeps every column). Every verdict has a stable code
+(``reason_code``, :class:`~stages.prefilter.reasons.ReasonCode`): the heuristic backend's first reason's
+(``reason_codes``: all of them), a VLM's class of verdict. A VLM answer that does not match the
 schema is a failed row (:class:`~stages.prefilter.prompt.InvalidAnswer`, the raw text truncated in the
 error message); the whole raw text is kept as ``clips/<clip_id>/logs/prefilter.raw_answer.txt`` (the
 runner removes the artifact directory of a failed task). Artifacts: ``verdict.json`` (verdict and scores).
@@ -28,6 +29,7 @@ from manifests.schemas.prefilter import PREFILTER
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.prefilter.frames import evenly, read_all, read_entries, read_rgb
 from stages.prefilter.prompt import InvalidAnswer, Verdict
+from stages.prefilter.reasons import REASON_CODES, ReasonCode
 from stages.registry import register
 
 log = logging.getLogger(__name__)
@@ -116,6 +118,7 @@ class PrefilterStage(Stage):
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
     schema = PREFILTER
+    reason_codes = REASON_CODES
 
     def __init__(self, config: StageConfig | None = None) -> None:
         super().__init__(config)
@@ -148,7 +151,8 @@ class PrefilterStage(Stage):
             res = classify(cfg, frames, entries, clip.source, row.get("source_kind") or "video")
             verdict = res.verdict
             codes = [str(c) for c in res.codes]
-            columns.update(res.scores, cut_frames=res.cut_frames, reason_code=codes[0], reason_codes=codes)
+            code = codes[0]
+            columns.update(res.scores, cut_frames=res.cut_frames, reason_codes=codes)
         else:
             if self._vlm is None:
                 self.setup()
@@ -164,14 +168,24 @@ class PrefilterStage(Stage):
                 (logs / RAW_ANSWER_FILE).write_text(exc.raw)
                 raise
             columns.update(model=cfg.model, n_frames_sent=len(images), **meta)
+            code = _VLM_CODES[verdict.classification]
         columns.update(
             classification=verdict.classification, verdict_reason=verdict.reason, scene_dynamics=verdict.scene_dynamics
         )
-        (ctx.artifact_dir / "verdict.json").write_text(json.dumps(columns, indent=1, default=str))
+        (ctx.artifact_dir / "verdict.json").write_text(
+            json.dumps({**columns, "reason_code": code}, indent=1, default=str)
+        )
         log.info("%s: %s (%s) %s", clip.source, verdict.classification, verdict.scene_dynamics, verdict.reason)
         if verdict.classification != "ACCEPT":
-            return StageResult.rejected(f"{verdict.classification}: {verdict.reason}", **columns)
-        return StageResult(columns=columns)
+            return StageResult.rejected(f"{verdict.classification}: {verdict.reason}", reason_code=code, **columns)
+        return StageResult(columns=columns, reason_code=code)
+
+
+_VLM_CODES = {
+    "ACCEPT": str(ReasonCode.ACCEPT),
+    "REJECT_HARD": str(ReasonCode.VLM_REJECT_HARD),
+    "REJECT_SOFT": str(ReasonCode.VLM_REJECT_SOFT),
+}
 
 
 __all__ = ["Config", "PrefilterStage", "Verdict"]

@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 class ModelUnavailable(StageError):
     """The VLM directory is missing or cannot be loaded."""
 
+    code = "model_unavailable"
+
 
 def _shrink(rgb: np.ndarray, max_side: int) -> np.ndarray:
     s = max_side / max(rgb.shape[:2])

@@ -38,6 +38,8 @@ UPSTREAM_COLUMNS: dict[str, tuple[str, tuple[str, ...]]] = {
 class QualityInputError(StageError):
     """An upstream artifact the quality stage needs is missing or unreadable."""
 
+    code = "missing_upstream"
+
 
 @dataclass(frozen=True)
 class SparseModel:

@@ -57,19 +57,29 @@ def _fmt(value: float) -> str:
     return f"{value:.3g}"
 
 
-def rule_failures(features: Mapping[str, float], cfg: Config) -> list[str]:
-    """The paper's heuristic checks on registration ratio, field of view and distortion; a check whose
-    input is NaN (not reported upstream) is skipped. The field of view is sfm's, else the cameras'."""
+#: What each rejection code means.
+REASON_CODES = {
+    "quality.registered_ratio": "fewer registered frames than min_registered_ratio",
+    "quality.fov": "field of view outside [fov_min_deg, fov_max_deg]",
+    "quality.distortion_ratio": "lens distortion above max_distortion_ratio",
+    "quality.classifier": "the classifier ensemble scores the clip below its threshold",
+}
+
+
+def rule_failures(features: Mapping[str, float], cfg: Config) -> list[tuple[str, str]]:
+    """The paper's heuristic checks on registration ratio, field of view and distortion, as (code, reason)
+    of each failed one; a check whose input is NaN (not reported upstream) is skipped. The field of view
+    is sfm's, else the cameras'."""
     out = []
     reg = features["sfm_registered_ratio"]
     if not math.isnan(reg) and reg < cfg.min_registered_ratio:
-        out.append(f"registered ratio {_fmt(reg)} < {cfg.min_registered_ratio}")
+        out.append(("quality.registered_ratio", f"registered ratio {_fmt(reg)} < {cfg.min_registered_ratio}"))
     fov = features["sfm_fov_deg"] if not math.isnan(features["sfm_fov_deg"]) else features["fov_deg"]
     if not math.isnan(fov) and not cfg.fov_min_deg <= fov <= cfg.fov_max_deg:
-        out.append(f"field of view {_fmt(fov)} deg outside [{cfg.fov_min_deg}, {cfg.fov_max_deg}]")
+        out.append(("quality.fov", f"field of view {_fmt(fov)} deg outside [{cfg.fov_min_deg}, {cfg.fov_max_deg}]"))
     dist = features["sfm_distortion_ratio"]
     if not math.isnan(dist) and dist > cfg.max_distortion_ratio:
-        out.append(f"distortion ratio {_fmt(dist)} > {cfg.max_distortion_ratio}")
+        out.append(("quality.distortion_ratio", f"distortion ratio {_fmt(dist)} > {cfg.max_distortion_ratio}"))
     return out
 
 
@@ -82,6 +92,7 @@ class QualityStage(Stage):
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)
     schema = QUALITY
+    reason_codes = REASON_CODES
 
     _model: QualityModel | None = None
     _model_id: str | None = None
@@ -124,7 +135,9 @@ class QualityStage(Stage):
             upstream=upstream_stats(upstream, len(scene)),
         )
         kind = _scene_kind(upstream, cfg.default_dynamics)
-        failed = rule_failures(feats, cfg)
+        rules = rule_failures(feats, cfg)
+        failed = [text for _, text in rules]
+        codes = [code for code, _ in rules]
         try:
             scene_dir = str(scene_path.resolve().relative_to(Path(ctx.workdir).resolve()))
         except ValueError:
@@ -151,6 +164,7 @@ class QualityStage(Stage):
                 need = f"< {ecfg.threshold:.3f}" if ecfg.rule == "mean" else f"(fewer than {ecfg.votes} of 3 votes)"
                 named = ", ".join(f"{n}={_fmt(v)}" for n, v in deciding)
                 reasons.append(f"classifier score {score:.3f} {need} ({kind} model); deciding: {named}")
+                codes.append("quality.classifier")
             accept = accept and ok
         columns["accept"] = accept
         record = {
@@ -163,5 +177,5 @@ class QualityStage(Stage):
         }
         (ctx.artifact_dir / "features.json").write_text(json.dumps(record, indent=1, allow_nan=False))
         if not accept:
-            return StageResult.rejected("; ".join(reasons), **columns)
+            return StageResult.rejected("; ".join(reasons), reason_code=codes[0], **columns)
         return StageResult(columns=columns)

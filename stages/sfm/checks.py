@@ -406,6 +406,37 @@ def homography_ratio(two_view: Sequence[dict]) -> float:
     return float(np.median(h)) if h else 0.0
 
 
+#: What each check that can reject a clip measures, by check name (the rows' ``failed_check``); a
+#: rejection's reason code is ``sfm.<check>`` (:func:`reason_code`).
+CHECKS = {
+    "uniform_size": "frames of several sizes while sfm.cameras = 'shared' asks for one camera",
+    "registered_ratio": "registered frames / frames (also: no reconstruction at all)",
+    "fov_deg": "field of view along the longer side outside [min_fov_deg, max_fov_deg]",
+    "distortion_ratio": "lens distortion at the image corner",
+    "homography_ratio": "median H/F inlier ratio of verified pairs: rotation only or a planar scene",
+    "median_parallax_deg": "median widest triangulation angle over points",
+    "mean_reprojection_error": "mean reprojection error, pixels",
+    "pair_consistency": "share of two-view witness pairs whose matches the model explains",
+    "rotation_uncertainty_deg": "largest predicted RMS rotation error of a frame",
+    "direction_uncertainty_deg": "largest predicted RMS translation-direction error of a frame",
+    "mapper_agreement": "share of frame pairs whose poses agree across the two mappers",
+    "witness_coverage": "share of the model's frames the cross-checking mapper registered too",
+    "focal_sensitivity": "error rise at a 25 % wrong focal length: the frames do not determine it",
+    "focal_uncertainty_pct": "largest predicted RMS error of an estimated focal length",
+}
+
+
+def reason_code(check: str) -> str:
+    """The reason code of a rejection by ``check`` (a key of :data:`CHECKS`)."""
+    if check not in CHECKS:
+        raise KeyError(f"unknown sfm check {check!r}")
+    return f"sfm.{check}"
+
+
+#: What each rejection code means.
+REASON_CODES = {reason_code(name): meaning for name, meaning in CHECKS.items()}
+
+
 def first_failure(values: dict[str, float], th: Thresholds) -> tuple[str, float] | None:
     """The first failed check as (name, value), in a fixed order, or None when all pass."""
     rules = [

@@ -235,6 +235,11 @@ class SfmStage(Stage):
     Config = Config
     resources = Resources(cpus=2, memory_mb=4096)
     schema = SFM
+    reason_codes = chk.REASON_CODES
+
+    def reason_code(self, result: StageResult) -> str | None:
+        """A rejection's code names its failed check (``sfm.<failed_check>``)."""
+        return chk.reason_code(result.columns["failed_check"]) if result.status == "rejected" else None
 
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.num_threads))
