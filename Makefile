@@ -8,7 +8,7 @@ SAMPLE ?= sample
 PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-fast lint format bench clean
+.PHONY: help install run test test-fast lint format bench docs clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -41,6 +41,9 @@ format: $(STAMP) ## ruff format and autofix
 
 bench: $(STAMP) ## print throughput / memory / accuracy figures (see benchmarks/)
 	$(BIN)/python benchmarks/run_all.py
+
+docs: $(STAMP) ## regenerate docs/configuration.md from the stage configs
+	$(BIN)/annotate config show --markdown > docs/configuration.md
 
 clean: ## remove the sample data and caches (keeps .venv)
 	rm -rf $(SAMPLE) .pytest_cache .ruff_cache

@@ -10,10 +10,23 @@ import os
 import sys
 from collections.abc import Sequence
 
+from annotate import __version__
 from annotate.logging_setup import setup_logging
 
 #: Sub-command modules, in the order ``annotate --help`` lists them.
-COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval", "classifier", "train", "selfsup", "predict")
+COMMANDS = (
+    "run",
+    "status",
+    "manifest",
+    "config",
+    "synth",
+    "gt",
+    "eval",
+    "classifier",
+    "train",
+    "selfsup",
+    "predict",
+)
 
 
 class CLIError(Exception):
@@ -25,12 +38,33 @@ def build_parser() -> argparse.ArgumentParser:
         prog="annotate",
         description="Turn videos and image folders into 3D reconstruction training labels.",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    parser.add_argument("--version", action="version", version=f"annotate {__version__}")
+    _add_verbosity(parser, default=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         importlib.import_module(f"annotate.commands.{name}").add_parser(sub)
+    for command in _subparsers(parser):
+        _add_verbosity(command, default=False)
     return parser
+
+
+def _add_verbosity(parser: argparse.ArgumentParser, *, default: bool) -> None:
+    """``-v``/``-q``. On the sub-commands (``default`` False) they set nothing unless given, so that
+    ``annotate -v run ...`` and ``annotate run ... -v`` both count."""
+    kw = {} if default else {"default": argparse.SUPPRESS}
+    parser.add_argument("-v", "--verbose", action="count", help="more logging (-vv for debug)", **({"default": 0} | kw))
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors", **kw)
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every sub-command's parser, nested ones (``manifest show``) included."""
+    found = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):  # aliases map to the same parser once
+                found.append(child)
+                found.extend(_subparsers(child))
+    return found
 
 
 def main(argv: Sequence[str] | None = None) -> int:
