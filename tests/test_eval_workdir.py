@@ -20,7 +20,7 @@ def test_workdir_eval_reports_yield_and_camera_accuracy(tmp_path, capsys):
     lst = write_list(tmp_path / "videos.txt", ["s/videos/static-orbit.mp4", "s/videos/missing.mp4"])
     wd = tmp_path / "w"
     args = ["-q", "run", str(lst), "-w", str(wd), "-j", "0", "--no-progress", "--stage", "ingest,matches,sfm"]
-    assert main([*args, "--set", "ingest.max_frames=16"]) == 0
+    assert main([*args, "--set", "ingest.max_frames=16"]) == 1  # the missing clip failed
     capsys.readouterr()
     assert main(["-q", "eval", "--workdir", str(wd), "--gt", str(tmp_path / "s" / "gt"), "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]

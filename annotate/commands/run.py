@@ -26,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "run",
         help="run pipeline stages over a list of videos / image folders",
         description="Run stages over INPUT (a list file with one video or image folder per line, or a single "
-        "video / folder). Rerunning the same command resumes: finished work is skipped, failed rows retried.",
+        "video / folder). Rerunning the same command resumes: finished work is skipped, failed rows retried. "
+        "Exit status: 0 when every task ended ok or rejected, 1 when a clip failed with an error, 2 for a usage error.",
     )
     p.add_argument("input", help="videos.txt (one path per line, # comments) or a single video / image folder")
     p.add_argument("--stage", default="all", help="all | NAME | A,B | NAME+ (NAME and downstream); default all")
@@ -85,7 +86,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=5.0,
         help="write finished rows to the manifest at least this often (0 = after every clip)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars or progress log lines")
+    p.add_argument(
+        "--progress-interval",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="when stderr is not a terminal: log a progress line per stage this often (default 30)",
+    )
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     p.set_defaults(func=run)
 
@@ -128,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
                     workdir,
                     executor,
                     progress=not args.no_progress,
+                    progress_interval=args.progress_interval,
                     flush_seconds=args.flush_seconds,
                 )
                 summary = driver.run(clips)
@@ -137,16 +146,26 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from exc
     finally:
         signal.signal(signal.SIGTERM, previous)
+    failed = {stage: c["failed"] for stage, c in summary.counts.items() if c.get("failed")}
     if args.json:
-        print(json.dumps(summary.as_dict(), indent=1))
-    elif summary.tasks_run == 0:
-        print(f"nothing to do: {len(clips)} clip(s) up to date for stage(s) {', '.join(selected)} in {workdir}")
-    else:
-        print(f"ran {summary.tasks_run} task(s) in {summary.seconds:.1f} s over {len(clips)} clip(s) -> {workdir}")
-        for stage in selected:
-            c = summary.counts.get(stage)
-            if c:
-                print(f"  {stage:<12} ok={c['ok']:<5} rejected={c['rejected']:<5} failed={c['failed']}")
+        print(json.dumps({**summary.as_dict(), "failed": sum(failed.values())}, indent=1))
+        return 1 if failed else 0
     for clip_id, why in list(summary.blocked.items())[:10]:
         print(f"  not started {clip_id[:8]}: {why}", file=sys.stderr)
-    return 0
+    sys.stderr.flush()
+    if summary.tasks_run == 0:
+        print(f"nothing to do: {len(clips)} clip(s) up to date for stage(s) {', '.join(selected)} in {workdir}")
+        return 0
+    print(f"ran {summary.tasks_run} task(s) in {summary.seconds:.1f} s over {len(clips)} clip(s) -> {workdir}")
+    for stage in selected:
+        c = summary.counts.get(stage)
+        if c:
+            print(f"  {stage:<12} ok={c['ok']:<5} rejected={c['rejected']:<5} failed={c['failed']}")
+    if not failed:
+        return 0
+    where = ", ".join(f"{stage} {n}" for stage, n in failed.items())
+    print(
+        f"FAILED: {sum(failed.values())} clip(s) stopped on an error ({where}); "
+        f"`annotate status -w {workdir}` lists them, rerunning the same command retries them"
+    )
+    return 1

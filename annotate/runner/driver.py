@@ -138,6 +138,7 @@ class Driver:
         flush_seconds: float = 5.0,
         flush_rows: int = 256,
         progress: bool = False,
+        progress_interval: float = 30.0,
     ) -> None:
         self.pipeline = dict(pipeline)
         self.selected = list(selected)
@@ -153,6 +154,7 @@ class Driver:
         self.ancestors = {name: ancestors(name, classes, self.deps) for name in self.pipeline}
         self.writer = _ManifestWriter(self.workdir, flush_seconds, flush_rows)
         self.progress_enabled = progress
+        self.progress_interval = progress_interval
         for name, stage in self.pipeline.items():
             register_schema(name, [f for f in stage.schema if f.name not in COMMON_NAMES])
 
@@ -219,7 +221,7 @@ class Driver:
             summary.seconds = time.monotonic() - t0
             return summary
 
-        progress = Progress(self.selected, todo, enabled=self.progress_enabled)
+        progress = Progress(self.selected, todo, enabled=self.progress_enabled, interval=self.progress_interval)
         in_flight: dict[Any, Task] = {}
         # What each stage's task asks for, and what the tasks in flight were granted together: under a
         # budget (the local pool) a task starts only with its memory and a CPU free, on the threads that
@@ -270,6 +272,7 @@ class Driver:
                         break  # the head waits for room: no smaller task overtakes it, so none starves
                     heapq.heappop(ready)
                     start(self._task(by_id[clip_id], name, rows), grant)
+                progress.tick()
                 for handle in self.executor.wait(in_flight.keys(), timeout=1.0):
                     task = in_flight.pop(handle)
                     in_use = add_resources(in_use, granted.pop(handle), -1)
