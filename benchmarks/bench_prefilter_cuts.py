@@ -80,7 +80,7 @@ def bench(group: str, name: str, source: Path, root: Path) -> dict:
         "frames": row["n_frames"],
         "prefilter_s": round(seconds, 2),
         "verdict": c["classification"],
-        "reason_code": c.get("reason_code"),
+        "reason_code": res.reason_code,
         "cut_frames": list(c.get("cut_frames") or []),
         "reason": c["verdict_reason"],
     }

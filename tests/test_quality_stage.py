@@ -131,17 +131,17 @@ def test_without_sparse_or_depth_features_are_null(gt, tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("row", "needle"),
+    ("row", "needle", "code"),
     [
-        ({"registered_ratio": 0.9}, "registered ratio 0.9 < 0.995"),
-        ({"fov_deg": 150.0}, "field of view 150 deg outside"),
-        ({"distortion_ratio": 0.3}, "distortion ratio 0.3 > 0.1"),
+        ({"registered_ratio": 0.9}, "registered ratio 0.9 < 0.995", "quality.registered_ratio"),
+        ({"fov_deg": 150.0}, "field of view 150 deg outside", "quality.fov"),
+        ({"distortion_ratio": 0.3}, "distortion ratio 0.3 > 0.1", "quality.distortion_ratio"),
     ],
 )
-def test_paper_rule_checks_reject(gt, tmp_path, row, needle):
+def test_paper_rule_checks_reject(gt, tmp_path, row, needle, code):
     dirs = make_upstream(tmp_path, gt, sparse=False)
     res, _ = run(QualityStage(), tmp_path, dirs, {"sfm": {**SFM_ROW, **row}})
-    assert res.status is Status.REJECTED and needle in res.reason
+    assert res.status is Status.REJECTED and needle in res.reason and res.reason_code == code
     assert res.columns["accept"] is False and needle in res.columns["failed_rules"]
 
 
@@ -165,6 +165,7 @@ def test_model_accepts_clean_and_rejects_jittered(gt, tmp_path, model_dir):
     bad_scene = perturbed(gt, Perturbation(rot_noise_deg=2.0, trans_noise=0.6))
     bad, _ = run(stage, tmp_path / "b", make_upstream(tmp_path / "b", bad_scene, sparse=False), {"sfm": SFM_ROW})
     assert bad.status is Status.REJECTED and bad.columns["score"] < 0.3
+    assert bad.reason_code == "quality.classifier"
     assert "classifier score" in bad.reason and "deciding:" in bad.reason
     assert bad.reason.count("=") >= 1  # names at least one deciding feature with its value
 

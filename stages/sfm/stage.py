@@ -239,7 +239,8 @@ class SfmStage(Stage):
 
     def reason_code(self, result: StageResult) -> str | None:
         """A rejection's code names its failed check (``sfm.<failed_check>``)."""
-        return chk.reason_code(result.columns["failed_check"]) if result.status == "rejected" else None
+        check = result.columns.get("failed_check")
+        return chk.reason_code(check) if check and result.status == "rejected" else super().reason_code(result)
 
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.num_threads))
