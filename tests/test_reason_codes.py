@@ -95,8 +95,6 @@ def test_sfm_codes_name_the_failed_check():
     result = StageResult.rejected("check focal_sensitivity failed: 1.02", failed_check="focal_sensitivity")
     assert stage.reason_code(result) == "sfm.focal_sensitivity"
     assert stage.reason_code(StageResult(columns={"failed_check": None})) is None
-    with pytest.raises(KeyError):
-        chk.reason_code("no_such_check")
     # every check first_failure can reject on (each fails on a non-finite value) has a code
     strict = chk.Thresholds(**{f: 1.0 for f in chk.Thresholds.__dataclass_fields__})
     for name in set(chk.CHECKS) - {"uniform_size"}:
@@ -112,3 +110,22 @@ def test_quality_rules_carry_codes():
     got = rule_failures(feats, Config())
     assert [code for code, _ in got] == ["quality.registered_ratio", "quality.fov", "quality.distortion_ratio"]
     assert all(code in REASON_CODES for code, _ in got) and "registered ratio 0.5" in got[0][1]
+
+
+def test_status_lists_stages_in_dag_order_with_codes(tmp_path, clips, capsys):
+    import json
+
+    from annotate.cli import main
+
+    wd = tmp_path / "w"
+    cfg = {"ingest": {"max_side": 64}, "gate": {"reject_on": "clip3"}, "colorstats": {"fail_on": "clip1"}}
+    run_pipeline(wd, clips, stages="ingest,gate,colorstats,summary", config=cfg)
+    capsys.readouterr()
+    assert main(["status", "-w", str(wd), "--plugin", "plugin_stages", "--json"]) == 0
+    status = json.loads(capsys.readouterr().out)
+    assert list(status) == ["ingest", "gate", "colorstats", "summary"]  # alphabetical would put colorstats first
+    assert status["gate"]["reasons"] == [
+        {"code": "gate.rejected", "status": "rejected", "count": 1, "example": "gate says no"}
+    ]
+    assert [(r["code"], r["count"]) for r in status["colorstats"]["reasons"]] == [("colorstats.planted", 1)]
+    assert status["summary"]["reasons"] == [] and status["summary"]["ok"] == 2

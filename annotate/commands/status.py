@@ -13,6 +13,9 @@ from manifests.inspect import stage_status, stages_in
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="per-stage counts and top reasons (by code) of a workdir")
     add_workdir(p)
+    p.add_argument(
+        "--plugin", dest="plugins", action="append", default=[], metavar="MODULE", help="import MODULE's stages"
+    )
     p.add_argument("--top", type=int, default=5, metavar="N", help="reason codes listed per stage (default 5)")
     p.add_argument(
         "--json",
@@ -23,12 +26,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=status)
 
 
-def dag_order() -> list[str]:
-    """The registered stages (built-ins) upstream first."""
-    from stages.registry import load_builtin_stages, registered
+def dag_order(plugins: list[str]) -> list[str]:
+    """The built-in stages and those of ``plugins``, upstream first."""
+    from stages.registry import load_builtin_stages, load_plugins, registered
 
     load_builtin_stages()
-    return list(registered(()))
+    load_plugins(plugins)
+    return list(registered(plugins))
 
 
 def status(args: argparse.Namespace) -> int:
@@ -37,7 +41,13 @@ def status(args: argparse.Namespace) -> int:
     workdir = workdir_of(args)
     if not (workdir / "manifests").is_dir():
         raise CLIError(f"{workdir} has no manifests (not an annotate workdir, or nothing has run yet)")
-    stats = [stage_status(workdir, s, top=args.top) for s in stages_in(workdir, dag_order())]
+    from stages.registry import DAGError
+
+    try:
+        order = dag_order(args.plugins)
+    except DAGError as exc:
+        raise CLIError(str(exc)) from exc
+    stats = [stage_status(workdir, s, top=args.top) for s in stages_in(workdir, order)]
     if args.json:
         out = {
             s.stage: {

@@ -427,9 +427,7 @@ CHECKS = {
 
 
 def reason_code(check: str) -> str:
-    """The reason code of a rejection by ``check`` (a key of :data:`CHECKS`)."""
-    if check not in CHECKS:
-        raise KeyError(f"unknown sfm check {check!r}")
+    """The reason code of a rejection by ``check`` (a key of :data:`CHECKS`, which documents them)."""
     return f"sfm.{check}"
 
 
