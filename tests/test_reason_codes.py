@@ -58,13 +58,6 @@ def test_a_code_of_another_stage_or_of_bad_form_fails_the_row(tmp_path, clips):
         assert row["reason_code"] == "colorstats.schema_error" and bad in row["error"]
 
 
-def test_a_dying_worker_is_a_worker_lost_code(tmp_path, clips):
-    wd = tmp_path / "w"
-    run_pipeline(wd, clips, workers=2, stages="ingest,colorstats", config={"colorstats": {"crash_on": "clip3"}})
-    row = _rows(wd, "colorstats")["clip3"]
-    assert row["error_type"] == "WorkerLost" and row["reason_code"] == "colorstats.worker_lost"
-
-
 def test_failure_codes_come_from_the_error_class():
     from stages.ingest.media import CorruptMedia, MediaNotFound
 

@@ -106,6 +106,7 @@ def test_process_pool_equals_inline_and_survives_a_dying_worker(tmp_path, clips)
     assert dict(s.counts["colorstats"]) == {"ok": 3, "failed": 1}
     bad = [r for r in read_latest(crash, "colorstats").to_pylist() if r["status"] == "failed"]
     assert bad[0]["error_type"] == "WorkerLost" and bad[0]["source"].endswith("clip3")
+    assert bad[0]["reason_code"] == "colorstats.worker_lost"
 
 
 def test_one_run_per_workdir(tmp_path):
