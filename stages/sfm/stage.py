@@ -305,6 +305,12 @@ class SfmStage(Stage):
     Config = Config
     resources = Resources(cpus=2, memory_mb=4096)
     schema = SFM
+    reason_codes = chk.REASON_CODES
+
+    def reason_code(self, result: StageResult) -> str | None:
+        """A rejection's code names its failed check (``sfm.<failed_check>``)."""
+        check = result.columns.get("failed_check")
+        return chk.reason_code(check) if check and result.status == "rejected" else super().reason_code(result)
 
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.num_threads))
