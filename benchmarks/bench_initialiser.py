@@ -37,13 +37,13 @@ def run(workdir: Path, sources: list[Path], stages: str, configs: dict) -> list[
     workdir.mkdir(parents=True, exist_ok=True)
     lst = workdir / "inputs.txt"
     lst.write_text("".join(f"{s}\n" for s in sources))
+    from annotate.runner.driver import resolve_dependencies
+
     pipeline = configured_pipeline(RunConfig(stages=configs))
-    Driver(pipeline, select(stages, pipeline), workdir, make_executor("local", 0)).run(parse_list(lst))
-    rows: dict[str, dict] = {}
-    for r in read_latest(workdir, "sfm").to_pylist():
-        if r["clip_id"] not in rows or r["started_at"] > rows[r["clip_id"]]["started_at"]:
-            rows[r["clip_id"]] = r
-    return list(rows.values())
+    selected = select(stages, pipeline)
+    Driver(pipeline, selected, workdir, make_executor("local", 0)).run(parse_list(lst))
+    _, hashes = resolve_dependencies({k: v for k, v in pipeline.items() if k in selected}, selected)
+    return [r for r in read_latest(workdir, "sfm").to_pylist() if r["config_hash"] == hashes["sfm"]]
 
 
 def score(workdir: Path, row: dict, gt) -> dict:

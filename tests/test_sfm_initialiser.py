@@ -26,8 +26,16 @@ def run_sfm(workdir: Path, source: Path, sfm: dict, ingest: dict | None = None) 
     from test_matches import run_stages
 
     configs = {"sfm": sfm, "ingest": ingest or {}}
+    from annotate.pipeline import RunConfig, configured_pipeline
+    from annotate.runner.driver import resolve_dependencies
+
     _, rows = run_stages(workdir, [source], "ingest,matches,sfm", configs)
-    return max(rows["sfm"], key=lambda r: r["started_at"])  # this call's row
+    pipeline = configured_pipeline(RunConfig(stages=configs))
+    _, hashes = resolve_dependencies(
+        {k: pipeline[k] for k in ("ingest", "matches", "sfm")}, ["ingest", "matches", "sfm"]
+    )
+    (row,) = [r for r in rows["sfm"] if r["config_hash"] == hashes["sfm"]]  # this configuration's row
+    return row
 
 
 def score(workdir: Path, row: dict, gt):
