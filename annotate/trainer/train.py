@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
@@ -57,9 +58,9 @@ class TrainConfig:
     """A checkpoint (ours or a released VGGT-Ω file) to start from instead of a random model."""
     prior_init: bool = True
     """A random model's camera output starts at the data's prior (identity rotation, no translation, the
-    median FoV of ``prior_samples`` training samples) instead of at an arbitrary camera."""
+    median FoV of ``prior_samples`` training scenes) instead of at an arbitrary camera."""
     prior_samples: int = 32
-    """Training samples whose median FoV is the prior."""
+    """Training scenes whose median FoV is the prior."""
     checkpoint_every: int = 100
     """Steps between checkpoints (the last step always writes one)."""
     keep_checkpoints: int = 2
@@ -84,19 +85,26 @@ PRIOR_STEP = 2**32 - 1  # a step no run reaches, so the prior's samples are not 
 
 def set_camera_prior(model: VGGTOmega, maker: BatchMaker, samples: int, weight_scale: float = 0.1) -> Tensor:
     """Bias the camera branch's last layer to the encoding ``[0, 0, 0, 0, 0, 0, 1, fov_h, fov_w]`` (identity,
-    median FoVs in radians of ``samples`` training samples) and shrink its weights by ``weight_scale`` so a
-    random model predicts the prior; returns the median ``[fov_h, fov_w]``."""
+    the median FoVs in radians of the whole first frames of ``samples`` training scenes), zero its FoV
+    weights and shrink the others by ``weight_scale``, so a random model predicts the prior; returns the
+    median ``[fov_h, fov_w]``."""
+    rng = np.random.default_rng([maker.seed, PRIOR_STEP])
     fovs = []
-    for i in range(samples):
-        s = maker.sample(PRIOR_STEP, i)
-        fovs.append(encode(s["extrinsics"], s["intrinsics"], tuple(s["images"].shape[-2:]))[:, 7:])
-    fov = torch.cat(fovs).median(dim=0).values
+    for _ in range(samples):
+        root = int(rng.choice(len(maker.sources), p=maker.weights))
+        scene = maker.sources[root].load(maker.names[root][int(rng.integers(len(maker.names[root])))])
+        h, w = scene["images"].shape[1:3]
+        k = torch.as_tensor(scene["intrinsics"][:1], dtype=torch.float64)
+        e = torch.as_tensor(scene["cam_from_worlds"][:1], dtype=torch.float64)
+        fovs.append(encode(e, k, (h, w))[:, 7:])
+    fov = torch.cat(fovs).median(dim=0).values.float()
     last = model.camera_head.camera_branch[-1]
     prior = torch.zeros(9)
     prior[6] = 1.0
     prior[7:] = (fov - model.camera_head.fov_offset).clamp_min(0.0)
     with torch.no_grad():
         last.weight.mul_(weight_scale)
+        last.weight[7:].zero_()
         last.bias.copy_(prior)
     return fov
 

@@ -55,12 +55,22 @@ def reconstruct_from_poses(
         try:
             rec = pycolmap.triangulate_points(rec, str(db), str(image_dir), tmp, True, opts, False)
             if refine:
-                ba = pycolmap.BundleAdjustmentOptions()
-                ba.refine_focal_length = params.refine_intrinsics
-                ba.refine_extra_params = params.refine_intrinsics
-                ba.refine_principal_point = False
-                ba.ceres.solver_options.num_threads = params.num_threads  # Ceres's default: every core
-                pycolmap.bundle_adjustment(rec, ba)
+                # poses first with the intrinsics held, then the points again from the adjusted poses, then
+                # the intrinsics too: an initialiser's errors in poses and focal length do not trade off
+                _adjust(rec, params, intrinsics=False)
+                if params.refine_intrinsics:
+                    rec = pycolmap.triangulate_points(rec, str(db), str(image_dir), tmp, True, opts, False)
+                    _adjust(rec, params, intrinsics=True)
         except Exception as exc:
             raise MapperError(f"triangulation from given poses failed: {exc}") from exc
     return rec
+
+
+def _adjust(rec: pycolmap.Reconstruction, params: MapperParams, intrinsics: bool) -> None:
+    """Bundle-adjust ``rec`` in place: poses and points, and focal length and distortion when ``intrinsics``."""
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_focal_length = intrinsics
+    ba.refine_extra_params = intrinsics
+    ba.refine_principal_point = False
+    ba.ceres.solver_options.num_threads = params.num_threads  # Ceres's default: every core
+    pycolmap.bundle_adjustment(rec, ba)
