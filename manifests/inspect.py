@@ -92,6 +92,19 @@ def stage_status(workdir: Path, stage: str, top: int = 3) -> StageStatus:
     )
 
 
+def initialiser_use(workdir: Path) -> dict[str, dict[str, int]]:
+    """Per reason the sfm initialiser ran (``init_reason``), the clips' current sfm statuses and counts, e.g.
+    ``{"focal_unobservable": {"ok": 3, "rejected": 1}}``; empty when it never ran."""
+    if "sfm" not in stages_in(workdir):
+        return {}
+    out: dict[str, dict[str, int]] = {}
+    for r in current_rows(workdir, "sfm").to_pylist():
+        if r.get("init_reason"):
+            by_status = out.setdefault(r["init_reason"], {})
+            by_status[r["status"]] = by_status.get(r["status"], 0) + 1
+    return out
+
+
 def column_stats(table: pa.Table) -> list[dict[str, Any]]:
     """Per column: type, nulls, and min / max / mean for numbers or distinct count for strings."""
     out = []

@@ -88,6 +88,12 @@ def test_forward_motion_is_accepted_with_a_good_initialisers_focal_and_rejected_
     else:
         assert bad["status"] == "rejected" and bad["failed_check"], bad["reason"]
 
+    # the clip's current row is the bad stand-in's: status says why the initialiser ran and how it ended
+    from manifests.inspect import initialiser_use
+
+    assert initialiser_use(w) == {bad["init_reason"]: {bad["status"]: 1}}
+    assert bad["status"] == "ok" or bad["reason_code"] == f"sfm.{bad['failed_check']}"
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 2])

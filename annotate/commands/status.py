@@ -1,5 +1,5 @@
 """``annotate status -w W``: per stage in DAG order, ok / rejected / failed counts, time spent, and the top
-reasons of rejected and failed rows grouped by reason code."""
+reasons of rejected and failed rows grouped by reason code, and why the sfm initialiser ran."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 import json
 
 from annotate.commands.common import add_workdir, workdir_of
-from manifests.inspect import stage_status, stages_in
+from manifests.inspect import initialiser_use, stage_status, stages_in
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -61,6 +61,8 @@ def status(args: argparse.Namespace) -> int:
             }
             for s in stats
         }
+        if "sfm" in out:
+            out["sfm"]["initialiser"] = initialiser_use(workdir)
         print(json.dumps(out))
         return 0
     print(f"{'stage':<12} {'ok':>6} {'rejected':>9} {'failed':>7} {'seconds':>10}")
@@ -72,4 +74,9 @@ def status(args: argparse.Namespace) -> int:
         width = max(len(r.code or "-") for _, r in reasons)
         for stage, r in reasons:
             print(f"  {stage:<12} {r.status:<8} x{r.count:<5} {r.code or '-':<{width}}  {r.example}")
+    used = initialiser_use(workdir)
+    if used:
+        print("sfm initialiser (why it ran: clips by status):")
+        for why, by_status in sorted(used.items()):
+            print(f"  {why:<20} " + ", ".join(f"{k} {v}" for k, v in sorted(by_status.items())))
     return 0
