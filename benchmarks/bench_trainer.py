@@ -1,7 +1,8 @@
 """Train the `tiny` VGGT-Ω for a fixed CPU budget on synthetic scenes (plus scenes the pipeline exported) and
 score it on held-out scenes with `annotate eval`, beside the untrained model and a constant predictor.
 
-    python benchmarks/bench_trainer.py [--budget-min 30] [--seeds 25] [--heldout 3] [--export sample/work/export]
+    python benchmarks/bench_trainer.py [--budget-min 30 | --steps 3000] [--seeds 25] [--heldout 3]
+        [--export sample/work/export]
 
 Training scenes: every static and dynamic preset of `annotate synth` at seeds 0..seeds-1 (9 presets x seeds
 scenes, 8 frames at 128x96); held-out scenes: the same presets at seeds 1000.. (other worlds). The constant
@@ -76,7 +77,10 @@ def mean_scores(lines: str) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("bench-out/trainer"))
-    parser.add_argument("--budget-min", type=float, default=30.0)
+    parser.add_argument("--budget-min", type=float, default=30.0, help="wall-clock budget (without --steps)")
+    parser.add_argument(
+        "--steps", type=int, default=None, help="a fixed step count instead of the wall-clock budget (reproducible)"
+    )
     parser.add_argument("--seeds", type=int, default=25)
     parser.add_argument("--heldout", type=int, default=3)
     parser.add_argument("--export", type=Path, default=Path("sample/work/export"))
@@ -107,8 +111,11 @@ def main() -> None:
     untrained = args.work / "untrained"
     annotate("train", *data, "--out", str(untrained), *sets, "--set", "steps=1", "--set", "optim.lr=0.0")
     t1 = time.perf_counter()
-    annotate("train", *data, "--out", str(run), *sets, "--set", "steps=100000",
-             "--set", f"max_seconds={args.budget_min * 60}")  # fmt: skip
+    if args.steps is not None:
+        annotate("train", *data, "--out", str(run), *sets, "--set", f"steps={args.steps}")
+    else:
+        annotate("train", *data, "--out", str(run), *sets, "--set", "steps=100000",
+                 "--set", f"max_seconds={args.budget_min * 60}")  # fmt: skip
     train_s = time.perf_counter() - t1
     steps = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["step"]
     gt_dirs = [r / "gt" for r in held]
