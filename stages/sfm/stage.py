@@ -490,9 +490,19 @@ class SfmStage(Stage):
             init_reason = _init_reason(best.failure[0], focal_estimated)
             use_ff = init_reason is not None
         focal_source = "estimated" if focal_estimated else source
+        if use_ff and init is None:
+            assert initialiser is not None
+            try:
+                init = initialiser.initialise(clip.source, frames, frames_dir)
+            except InitialiserError as exc:
+                if best is None:  # nothing else to go on: the clip fails (and is retried)
+                    raise
+                log.warning(
+                    "%s: the initialiser has no cameras (%s); the clip keeps its own verdict", clip.clip_id, exc
+                )
+                use_ff = False
         if use_ff:
-            assert initialiser is not None and init_reason is not None
-            init = init or initialiser.initialise(clip.source, frames, frames_dir)
+            assert init is not None and init_reason is not None
             best, focal_source = self._initialised(
                 init,
                 init_reason,
