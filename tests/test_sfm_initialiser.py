@@ -81,6 +81,11 @@ def test_forward_motion_is_accepted_with_a_good_initialisers_focal_and_rejected_
     assert m.auc3 >= MIN_AUC3 and m.auc30 >= MIN_AUC30 and m.focal_error_pct <= MAX_FOCAL_PCT
     assert row["initialiser_rotation_deg"] < 3.0
 
+    # an initialiser with no cameras for the clip leaves it its own verdict
+    (tmp_path / "empty").mkdir()
+    none = run_sfm(w, video, stand_in(tmp_path / "empty", GOOD))
+    assert none["status"] == "rejected" and none["failed_check"] and none["init_reason"] is None, none["error"]
+
     bad = run_sfm(w, video, stand_in(synth / "gt", BAD))
     assert bad["init_reason"] is not None
     if bad["status"] == "ok":
