@@ -129,6 +129,7 @@ def test_tiny_overfits_one_scene_and_scores_through_predict_and_eval(synth_root,
     args = ["train", "--data", str(synth_root), "--out", str(run), "--set", "steps=600", "--set", "log_every=50"]
     args += ["--set", "sample.frames=[6,6]", "--set", "sample.pixel_area=6144", "--set", "sample.augment=false"]
     args += ["--set", "sample.random_anchor=false", "--set", "optim.lr=2e-3", "--set", "checkpoint_every=600"]
+    args += ["--set", "prior_init=false"]  # from an arbitrary camera output: the fall measures fitting alone
     subprocess.run(_annotate(*args), check=True, env=env, capture_output=True)
     metrics = {m["step"]: m for m in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())}
     assert metrics[300]["loss"] <= metrics[1]["loss"] / 10, (metrics[1]["loss"], metrics[300]["loss"])
