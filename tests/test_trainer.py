@@ -162,3 +162,26 @@ def test_a_run_folder_with_checkpoints_needs_resume(synth_root, tmp_path):
     with pytest.raises(SystemExit):
         cli(["train", "--out", str(tmp_path / "x")])  # --data is required
     assert cli(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "y")]) == 2
+
+
+def test_a_random_model_starts_at_the_datas_camera_prior(synth_root):
+    from annotate.trainer.batches import BatchMaker, SampleConfig
+    from annotate.trainer.model.pose_encoding import encode
+    from annotate.trainer.model.vggt_omega import VGGTOmega, preset
+    from annotate.trainer.train import set_camera_prior
+    from stages.common.layout import read_scene
+
+    torch.manual_seed(0)
+    model = VGGTOmega(preset("tiny")).eval()
+    maker = BatchMaker([(synth_root, 1.0)], SampleConfig(pixel_area=6144, frames=(3, 3)))
+    fov = set_camera_prior(model, maker, samples=4)
+    gt = read_scene(synth_root / "gt" / "static-orbit", load_depths=False)
+    h, w = gt.images[0].shape[:2]
+    want = encode(torch.as_tensor(gt.cam_from_worlds[:1]), torch.as_tensor(gt.intrinsics[:1]), (h, w))[0, 7:]
+    torch.testing.assert_close(fov, want.float(), atol=1e-5, rtol=0)  # one scene: its own FoV
+    with torch.no_grad():
+        pose = model(maker.batch(0, [0])["images"])["pose_enc"][0]
+    torch.testing.assert_close(pose[:, 7:], fov.expand(3, 2), atol=1e-6, rtol=0)  # FoV exactly the prior
+    q = pose[:, 3:7] / pose[:, 3:7].norm(dim=-1, keepdim=True)
+    angle = torch.rad2deg(2 * torch.acos(q[:, 3].abs().clamp(max=1.0)))
+    assert angle.max() < 10.0  # near identity: shrunk random weights around the identity bias
