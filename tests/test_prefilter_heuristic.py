@@ -35,12 +35,13 @@ SHARED = {
     "fox": "instant_ngp_fox/images",
 }
 SYNTH = ("static-orbit", "static-forward", "rotation-only", "static-camera-dynamic", "shot-cut", "motion-blur",
-         "overlay", "dynamic-people", "fast-pan", "occluder", "dissolve")  # fmt: skip
+         "overlay", "dynamic-people", "fast-pan", "occluder", "dissolve", "repetitive")  # fmt: skip
 #: the reason code each synthetic preset's verdict must carry first
 CODES = {"shot-cut": "prefilter.shot_cut", "dissolve": "prefilter.dissolve", "occluder": "prefilter.obstruction",
          "fast-pan": "prefilter.rotation_only", "rotation-only": "prefilter.rotation_only",
          "motion-blur": "prefilter.motion_blur", "overlay": "prefilter.overlay",
-         "static-camera-dynamic": "prefilter.stationary", "static-orbit": "prefilter.accept"}  # fmt: skip
+         "static-camera-dynamic": "prefilter.stationary", "static-orbit": "prefilter.accept",
+         "repetitive": "prefilter.repetitive_texture"}  # fmt: skip
 
 
 def run_prefilter(workdir: Path, sources: list[Path], config: dict | None = None) -> dict[str, dict]:
@@ -141,6 +142,7 @@ def test_shared_cases_get_their_expected_verdicts(shared_data, tmp_path):
     for k in ("kitti", "icl", "fox"):
         assert got[k][0] == "ACCEPT", (k, rows[k]["reason"])
         assert rows[k]["parallax"] > 2 * cfg.parallax_min, k
+        assert rows[k]["repetitive_fraction"] < 0.7 * cfg.repetition_max_fraction, k  # icl: 0.36
     # known gap: a shaded-3D cartoon with a still camera reads as REJECT_SOFT (stationary), not REJECT_HARD
     assert got["bunny"][0] == "REJECT_SOFT" and rows["bunny"]["camera_motion"] < cfg.stationary_max_motion
 
@@ -161,7 +163,7 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
         assert by[p]["classification"] == meta["expected_verdict"], (p, by[p]["reason"])
     assert by["static-camera-dynamic"]["scene_dynamics"] == "Dynamic"
     assert {p: by[p]["reason_code"] for p in CODES} == CODES
-    assert {r["schema_version"] for r in by.values()} == {2}
+    assert {r["schema_version"] for r in by.values()} == {3}
     assert by["shot-cut"]["cut_frames"] == [18]
     for p in ("fast-pan", "occluder", "dissolve"):  # continuous footage, or a gradual transition: no cut
         assert by[p]["cut_frames"] == [] and by[p]["n_cuts"] == 0, (p, by[p]["reason"])
@@ -169,6 +171,11 @@ def test_synthetic_suite_verdicts(synth_suite, suite_run):
     assert by["fast-pan"]["blur_ratio"] > 1.2 * cfg.blur_max_ratio  # light blur: not "edges lost"
     assert by["motion-blur"]["blur_ratio"] < 0.85 * cfg.blur_max_ratio
     assert by["overlay"]["overlay_fraction"] > 1.5 * cfg.overlay_max_fraction
+    # a sideways walk along a tiled wall: its top edge and tile rows keep their pixels, but run one way only
+    assert by["repetitive"]["overlay_fraction"] < 0.5 * cfg.overlay_max_fraction
+    assert by["repetitive"]["repetitive_fraction"] > 1.2 * cfg.repetition_max_fraction
+    for p in ("static-orbit", "static-forward", "overlay", "dynamic-people"):
+        assert by[p]["repetitive_fraction"] < 0.5 * cfg.repetition_max_fraction, p
     assert by["rotation-only"]["parallax"] < 0.7 * cfg.parallax_min
     assert by["static-camera-dynamic"]["camera_motion"] < 0.1 * cfg.stationary_max_motion
     for p in ("static-orbit", "static-forward"):

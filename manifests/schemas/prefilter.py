@@ -37,8 +37,9 @@ PREFILTER = register_schema(
         pa.field("parallax", pa.float64()),  # LMedS-homography residual on F-inliers / image diagonal
         pa.field("parallax_pairs", pa.int32()),
         pa.field("textured_fraction", pa.float64()),  # share of 16-px cells with a corner
+        pa.field("repetitive_fraction", pa.float64()),  # share of textured 32-px cells whose corner patch repeats
         pa.field("moving_fraction", pa.float64()),  # per-frame independently moving pixels (configured quantile)
         pa.field("dynamic_dominance", pa.float64()),  # median per-frame moving fraction
     ],
-    version=2,
+    version=3,
 )

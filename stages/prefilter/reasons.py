@@ -20,4 +20,5 @@ class ReasonCode(StrEnum):
     STATIONARY = "prefilter.stationary"
     ROTATION_ONLY = "prefilter.rotation_only"
     TEXTURELESS = "prefilter.textureless"
+    REPETITIVE_TEXTURE = "prefilter.repetitive_texture"
     DYNAMIC_DOMINANCE = "prefilter.dynamic_dominance"

@@ -83,6 +83,9 @@ class Config(StageConfig):
     overlay_persist: float = 0.9  #: an edge pixel is static when present in this share of frames
     overlay_max_std: float = 8.0  #: ... and its grey value varies by at most this std (0-255) over them
     overlay_max_fraction: float = 0.02  #: heavy overlay: static-edge boxes cover at least this share of the image
+    #: a static-edge group counts when its gradients spread over directions this much (0: one straight edge,
+    #: which motion along it leaves in place; 1: all directions alike, as in text)
+    overlay_min_isotropy: float = 0.2
     # --- heuristic: step 2 (REJECT_SOFT)
     stationary_max_motion: float = (
         0.01  #: stationary camera: median point displacement below this share of the diagonal
@@ -92,6 +95,9 @@ class Config(StageConfig):
     parallax_anchors: int = 6  #: anchor frames per clip
     texture_min_eig: float = 1e-3  #: Shi-Tomasi response (image in [0, 1]) of a textured cell
     texture_min_fraction: float = 0.25  #: lack of texture: fewer textured cells than this share
+    #: repetitive texture: a textured cell's corner patch repeats when it correlates (NCC) this much elsewhere
+    repetition_min_ncc: float = 0.9
+    repetition_max_fraction: float = 0.7  #: ... and repeating cells reach this share of the textured ones
     dominance_max: float = 0.9  #: dynamic dominance: median moving share of the frame above this
     # --- heuristic: step 3
     dynamic_residual_px: float = 1.0  #: flow residual (work_side px) of an independently moving pixel
@@ -111,7 +117,7 @@ class Config(StageConfig):
 @register
 class PrefilterStage(Stage):
     name = "prefilter"
-    version = 3
+    version = 4
     requires = ("ingest",)
     Config = Config
     resources = Resources(cpus=1, memory_mb=2048)

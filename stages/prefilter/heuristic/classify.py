@@ -2,7 +2,8 @@
 
 Step 1 (REJECT_HARD): shot cuts and dissolves, non-physical content (screen recording / UI), severe
 motion blur, heavy static overlay, a physical obstruction of the lens. Step 2 (REJECT_SOFT): stationary
-camera, rotation/zoom only (no parallax), lack of texture, dynamic dominance. Step 3: Static / Dynamic.
+camera, rotation/zoom only (no parallax), lack of texture, repetitive texture, dynamic dominance. Step 3:
+Static / Dynamic.
 Every score is returned (manifest columns), every threshold comes from
 :class:`~stages.prefilter.stage.Config`, and every reason has a :class:`~stages.prefilter.reasons.ReasonCode`.
 """
@@ -59,11 +60,14 @@ def classify(
     moving_camera = par.motion >= cfg.stationary_max_motion
     ratio, n_moving = blur.blur_ratio(gray, min_motion_px=cfg.blur_min_motion_px)
     ov, box = (
-        overlay.overlay_fraction(gray, persist=cfg.overlay_persist, max_std=cfg.overlay_max_std)
+        overlay.overlay_fraction(
+            gray, persist=cfg.overlay_persist, max_std=cfg.overlay_max_std, min_isotropy=cfg.overlay_min_isotropy
+        )
         if moving_camera
         else (0.0, None)
     )
     tex = texture.textured_fraction(gray, min_eig=cfg.texture_min_eig)
+    rep = texture.repetitive_fraction(gray, min_ncc=cfg.repetition_min_ncc, min_eig=cfg.texture_min_eig)
     fr = dynamics.moving_fractions(
         gray,
         residual_px=cfg.dynamic_residual_px,
@@ -86,6 +90,7 @@ def classify(
         "parallax": par.parallax,
         "parallax_pairs": par.n_pairs,
         "textured_fraction": tex,
+        "repetitive_fraction": rep,
         "moving_fraction": dyn_q,
         "dynamic_dominance": dominance,
     }
@@ -129,6 +134,9 @@ def classify(
         )
     if tex < cfg.texture_min_fraction:
         soft.append((ReasonCode.TEXTURELESS, f"lack of texture ({tex:.0%} of cells textured)"))
+    if rep >= cfg.repetition_max_fraction:
+        text = f"repetitive texture ({rep:.0%} of textured cells repeat nearby: ambiguous matches)"
+        soft.append((ReasonCode.REPETITIVE_TEXTURE, text))
     if dominance > cfg.dominance_max:
         soft.append((ReasonCode.DYNAMIC_DOMINANCE, f"dynamic dominance ({dominance:.0%} of pixels moving)"))
     if soft:
