@@ -19,6 +19,7 @@ import pytest
 import webdataset as wds
 from reprojection_helpers import reprojection_errors_px
 
+from annotate.evaluation.cloud import cloud_accuracy
 from annotate.synth.clip import render_preset
 from classifiers.curation_features import CURATION_FEATURE_NAMES, CURATION_SCHEMA_VERSION
 from manifests.schema import validate_row
@@ -27,6 +28,7 @@ from stages.base import ClipInput, ConfigError, StageContext
 from stages.common.geometry import project, unproject_depth
 from stages.common.layout import Scene, read_scene, write_scene
 from stages.export.assemble import ExportInputError
+from stages.export.fused import fuse_scene, read_fused, valid_pixels
 from stages.export.layout_export import base_scene_name
 from stages.export.ranking import covisibility, covisibility_ranking
 from stages.export.stage import Config, ExportStage
@@ -181,6 +183,34 @@ def test_upstream_reader_reprojects_gt_depth(exported: tuple[Path, dict]) -> Non
     assert max(_median_px(sc)) <= MAX_MEDIAN_PX
     (wrong,) = _upstream_load(root, center_offset=0.0)  # the same files read with integer pixel centres
     assert min(_median_px(wrong)) >= MIN_WRONG_PX
+
+
+SURFACE_TOL = 0.01  # fused.ply acceptance: distance to the GT surface, share of the median GT depth
+MIN_WITHIN = 0.95  # ... reached by at least this share of its points
+
+
+def test_fused_cloud_lies_on_the_gt_surface(exported: tuple[Path, dict]) -> None:
+    """fused.ply of the exported GT-depth scene: at least 95 % of its points within 1 % of the scene's
+    median depth of the GT surface (distance along the rays of all six GT frames, the masked-out pixels
+    included); a point per voxel, coloured by the frames it came from."""
+    root, _ = exported
+    scene_dir = root / "scenes" / "strecha_fountain_p11"
+    cloud = read_fused(scene_dir / "fused.ply")
+    assert json.loads((scene_dir / "export.json").read_text())["fused_points"] == len(cloud)
+    pred = read_scene(scene_dir)
+    n_valid = int(sum(valid_pixels(pred.depths[i], pred.masks[i]).sum() for i in range(len(pred))))
+    assert 0.05 * n_valid < len(cloud) < n_valid  # downsampled, not emptied
+    acc = cloud_accuracy(cloud.points, pred, gt_clip().to_scene(), tolerance=SURFACE_TOL)
+    assert acc.within >= MIN_WITHIN, (acc.within, np.percentile(acc.distances / acc.scale, [50, 95]))
+    # no voxel grid: one point per valid pixel, frame after frame, in the colour of its pixel
+    full = fuse_scene(pred, 0.0)
+    assert len(full) == n_valid
+    first = valid_pixels(pred.depths[0], pred.masks[0])
+    assert np.allclose(full.colors[: first.sum()], pred.images[0][first] / 255.0, atol=1e-6)
+    assert cloud_accuracy(full.points, pred, gt_clip().to_scene()).within >= MIN_WITHIN
+    # the same points in a world mirrored through the first camera are far off the surface
+    mirrored = full.points * np.array([1.0, 1.0, -1.0])
+    assert cloud_accuracy(mirrored, pred, gt_clip().to_scene()).within < 0.5
 
 
 def test_scene_root_holds_scenes_only(exported: tuple[Path, dict]) -> None:

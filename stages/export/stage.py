@@ -13,6 +13,7 @@ For each clip it writes, under the export root (``export_dir``, default ``<workd
     scenes/<scene>/transforms.json       nerfstudio cameras (see stages.export.nerfstudio)
     scenes/<scene>/curation.json         the scene's vggt-omega curation record (stages.export.curation)
     scenes/<scene>/sparse/               COLMAP binary model, PINHOLE cameras of the exported images
+    scenes/<scene>/fused.ply             fused coloured point cloud of the valid depth (stages.export.fused)
     scenes/<scene>/meta.json             provenance (clip id, source, upstream frame names, geometry stage)
     scenes/<scene>/export.json           completion marker (written last, inside the atomic rename)
     shards/<scene>-000000.tar ...        WebDataset shards of the same frames (see stages.export.shards)
@@ -48,6 +49,7 @@ from stages.common.layout import SEQUENCE_LIST_FILE, write_scene
 from stages.export.assemble import Assembled, assemble
 from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
 from stages.export.curation import FeatureConfig, rebuild_metrics, scene_record
+from stages.export.fused import FUSED_FILE, fuse_scene, write_fused
 from stages.export.layout_export import (
     MARKER_FILE,
     SHARD_DIR,
@@ -88,10 +90,15 @@ class Config(StageConfig):
     write_curation: bool = True  #: compute vggt-omega's 38 curation features into <export_dir>/metrics.jsonl
     curation_seed: int = 42  #: seed of the curation features' depth sampling (upstream's default)
     curation_max_points: int = 100_000  #: depth samples per scene for the curation features (upstream's default)
+    write_fused: bool = True  #: write <scene>/fused.ply, the coloured point cloud of the valid depth (needs mvs)
+    #: fused.ply's voxel edge as a share of the scene's median valid depth (scene units are SfM's arbitrary ones)
+    fused_voxel: float = 0.004
 
     def __post_init__(self) -> None:
         if self.shard_max_mb <= 0 or self.min_frames < 1:
             raise ValueError("export.shard_max_mb must be positive and export.min_frames >= 1")
+        if self.fused_voxel < 0:
+            raise ValueError("export.fused_voxel must be >= 0 (0: no downsampling)")
         if self.curation_max_points < 100:
             raise ValueError("export.curation_max_points must be at least 100 (upstream's minimum)")
 
@@ -102,7 +109,7 @@ class Config(StageConfig):
 @register
 class ExportStage(Stage):
     name = "export"
-    version = 2
+    version = 3
     requires = ("sfm",)
     optional = ("mvs", "consistency", "quality", "masks")
     Config = Config
@@ -187,6 +194,11 @@ class ExportStage(Stage):
             write_sparse(rec, scene_dir / "sparse")
         if cfg.write_transforms:
             write_transforms(scene_dir, scene.image_names, sizes)
+        fused_points = None
+        if cfg.write_fused and scene.depths is not None:
+            cloud = fuse_scene(scene, cfg.fused_voxel)
+            write_fused(scene_dir / FUSED_FILE, cloud)
+            fused_points = len(cloud)
         if cfg.write_curation:
             status = scene_record(scene_dir, name, cfg.feature_config())["status"]
             log.debug("%s: curation record %s", name, status)
@@ -211,6 +223,7 @@ class ExportStage(Stage):
             "has_masks": scene.masks is not None,
             "has_sparse": rec is not None and cfg.write_sparse,
             "geometry_stage": got.geometry_stage,
+            "fused_points": fused_points,
             "shards": [f"{SHARD_DIR}/{p.name}" for p in staged_shards],
         }
         (scene_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
