@@ -13,7 +13,9 @@ from collections.abc import Sequence
 from annotate.logging_setup import setup_logging
 
 #: Sub-command modules, in the order ``annotate --help`` lists them.
-COMMANDS = ("run", "status", "manifest", "synth", "gt", "eval", "classifier", "train", "selfsup", "predict")
+COMMANDS = (
+    "run", "status", "report", "view", "manifest", "synth", "gt", "eval", "classifier", "train", "selfsup", "predict",
+)  # fmt: skip
 
 
 class CLIError(Exception):

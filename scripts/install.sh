@@ -22,6 +22,17 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   fi
 fi
 
+# The run report's browser test drives Debian's Chromium (tests/test_report.py skips, saying so, without it).
+if [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "install: installing system package chromium (for the run report's browser test)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null \
+      || echo "install: WARNING: could not install chromium; the report's browser test will be skipped" >&2
+  else
+    echo "install: note: /usr/bin/chromium is absent, so the report's browser test is skipped ('sudo apt-get install chromium')" >&2
+  fi
+fi
+
 # torch first and pinned: anything that lets the resolver choose would pull a multi-GB CUDA build.
 if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(0 if torch.__version__.startswith("2.13.0") else 1)' 2>/dev/null; then
   echo "install: installing torch 2.13.0 (CPU build)"
@@ -29,5 +40,5 @@ if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(0 if torch.__version__.s
 fi
 echo "install: installing the project and its pinned dependencies (extras: ray, dev)"
 "${PIP[@]}" install -q -e ".[ray,dev]"
-"$VENV/bin/python" -c 'import open3d, pycolmap, cv2, torch, kornia, xgboost, catboost, sklearn, pyarrow, duckdb, av, ray' \
+"$VENV/bin/python" -c 'import open3d, pycolmap, cv2, torch, kornia, xgboost, catboost, sklearn, pyarrow, duckdb, av, ray, rerun' \
   && echo "install: ok ($("$VENV/bin/python" -c 'import torch, pycolmap, cv2; print("torch", torch.__version__, "| pycolmap", pycolmap.__version__, "| opencv", cv2.__version__)'))"

@@ -29,3 +29,20 @@ def shared_data() -> Path:
     if not root.is_dir():
         pytest.skip(f"shared test data not found at {root} (set ANNOTATE_SHARED_DATA)")
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(workdir, GT root) of a whole-pipeline run (every stage, light settings, ~1 min) on two synthetic
+    clips: static-orbit, accepted and exported with depth, and a small textureless room that sfm rejects."""
+    from annotate.cli import main
+    from annotate.synth.writer import synth_clip, write_lists
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    synth_clip(root / "s", "static-orbit")
+    synth_clip(root / "s", "textureless", n_frames=12, size=(160, 120))
+    write_lists(root / "s")
+    settings = ["ingest.max_frames=12", "ingest.max_side=192", "mvs.window_radius=3", "mvs.num_sources=3"]
+    args = ["-q", "run", "--stage", "all", str(root / "s" / "videos.txt"), "-w", str(root / "w"), "-j", "0"]
+    assert main([*args, "--no-progress", *(a for kv in settings for a in ("--set", kv))]) == 0
+    return root / "w", root / "s" / "gt"

@@ -160,8 +160,8 @@ def test_review_page_renders(tmp_path):
     page.feed(out.read_text())
     page.close()
     assert page.stack == []  # every element closed
-    assert page.counts["section"] == 3 and page.counts["svg"] == 3 and page.counts["input"] == 6
-    assert len(page.srcs) == 3 * (6 + 2)  # 6 thumbnails (8 frames), depth and mask previews per clip
+    assert page.counts["section"] == 3 and page.counts["svg"] == 3 * 2 and page.counts["input"] == 6  # top, side
+    assert len(page.srcs) == 3 * (1 + 6 + 2)  # index card, 6 thumbnails (8 frames), depth and mask previews per clip
     for src in page.srcs:
         assert not Path(src).is_absolute() and (out.parent / src).is_file(), src
     assert "field of view 150 deg" in out.read_text()

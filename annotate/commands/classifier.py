@@ -3,7 +3,7 @@
     annotate classifier train LABELS.csv --workdir W --out MODEL_DIR [--folds K] [--target-precision P]
     annotate classifier eval MODEL_DIR --workdir W LABELS.csv
     annotate classifier labels --from-gt GT_ROOT --workdir W --out labels.csv [--auc3-min 80 --delta-min 99]
-    annotate classifier review W --out review.html
+    annotate classifier review W --out review.html   (the page of ``annotate report``)
 
 Features come from the workdir's ``quality`` manifest (run the quality stage, e.g. without a model, first).
 LABELS.csv has a header with ``clip_id`` and ``label`` (1/0, good/bad, true/false) and optionally
@@ -54,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     lab.add_argument("--auc3-min", type=float, default=80.0, help="camera AUC@3 (percent) a good clip reaches")
     lab.add_argument("--delta-min", type=float, default=99.0, help="depth δ<1.25 (percent) a good clip reaches")
     lab.set_defaults(func=labels)
-    r = cs.add_parser("review", help="a static HTML page to look at and label clips")
+    r = cs.add_parser("review", help="the run report (annotate report): look at clips and label them")
     r.add_argument("workdir")
     r.add_argument("--out", required=True)
     r.add_argument("--max-clips", type=int, default=200)
@@ -205,29 +205,11 @@ def labels(args: argparse.Namespace) -> int:
 
 
 def review(args: argparse.Namespace) -> int:
-    from classifiers.features import FEATURE_SCHEMA
-    from classifiers.review import ReviewClip, render_review
-    from stages.common.layout import is_scene_dir, read_scene
+    """The run report (``annotate report``): every clip, with good / bad buttons on those with features."""
+    from annotate.commands.report import default_gt, make_report
 
     workdir = Path(args.workdir)
-    clips = []
-    for clip_id, row in sorted(quality_rows(workdir).items(), key=lambda kv: kv[1]["source"])[: args.max_clips]:
-        if not row.get("scene_dir"):
-            continue
-        scene_dir = workdir / row["scene_dir"]
-        scene = read_scene(scene_dir)
-        if scene.images is None:  # e.g. a consistency scene without images: take them from a sibling stage
-            for other in sorted((workdir / "clips" / clip_id).glob("*/scene")):
-                if is_scene_dir(other) and (other / "images").is_dir():
-                    scene.images = read_scene(other, load_depths=False).images
-                    break
-        feats = {n: row.get(n) for n in FEATURE_SCHEMA.names}
-        clips.append(
-            ReviewClip(
-                clip_id, row["source"], scene.cam_from_worlds, scene.images or (), scene.depths, scene.masks,
-                feats, row["status"], row.get("score"), row.get("reason"),
-            )
-        )  # fmt: skip
-    out = render_review(clips, args.out)
-    print(f"{len(clips)} clips -> {out}")
+    quality_rows(workdir)  # a clear error when there is nothing to label
+    page, n = make_report(workdir, Path(args.out), default_gt(workdir), args.max_clips, title=f"clip review: {workdir}")
+    print(f"{n} clips -> {page}")
     return 0
