@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the command imports its modules when it runs
+    from annotate.visual.clips import ClipView
+    from annotate.visual.report import Evaluation
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +44,7 @@ def default_gt(workdir: Path) -> Path | None:
     """The ``gt/`` folder beside a workdir, when it holds scenes."""
     from annotate.evaluation.matching import discover_scenes
 
-    gt = workdir.resolve().parent / "gt"
+    gt = (workdir.parent if workdir.name else workdir.resolve().parent) / "gt"
     return gt if gt.is_dir() and discover_scenes(gt) else None
 
 
@@ -47,30 +53,18 @@ def make_report(
 ) -> tuple[Path, int]:
     """Write the report of ``workdir`` to ``out`` (scores against ``gt_root`` when given); returns the page
     and how many clips it shows."""
-    from annotate.evaluation.cloud import cloud_accuracy
     from annotate.evaluation.workdir import evaluate_workdir, match_clips_to_gt
-    from annotate.visual.clips import load_clips, stage_order
+    from annotate.visual.clips import all_outcomes, iter_clips, stage_order
     from annotate.visual.report import Evaluation, render_report
     from classifiers.features import FEATURE_SCHEMA
-    from stages.common.layout import read_scene
 
-    clips = load_clips(workdir)[:max_clips]
+    clips: Iterable[ClipView] = iter_clips(workdir, limit=max_clips)
     evaluation = None
     if gt_root is not None:
         evaluation = Evaluation(gt_root)
-        wanted = {c.clip_id for c in clips}
-        for outcome, metrics in evaluate_workdir(workdir, gt_root):
-            if outcome.clip_id in wanted:
-                evaluation.metrics[outcome.clip_id] = metrics
-        gt_of = match_clips_to_gt([c.outcome for c in clips], gt_root)
-        for c in clips:
-            if c.fused_xyz is None or c.scene is None or c.clip_id not in gt_of or not len(c.fused_xyz):
-                continue
-            gt = read_scene(gt_of[c.clip_id], load_images=False)
-            if gt.depths is not None:
-                acc = cloud_accuracy(c.fused_xyz, c.scene, gt, evaluation.cloud_tolerance)
-                evaluation.cloud_within[c.clip_id] = acc.within
-    page = render_report(
+        evaluation.metrics = {o.clip_id: m for o, m in evaluate_workdir(workdir, gt_root)}
+        clips = _with_cloud_scores(clips, match_clips_to_gt(all_outcomes(workdir), gt_root), evaluation)
+    return render_report(
         clips,
         out,
         title=title or f"annotate run report: {workdir}",
@@ -78,7 +72,24 @@ def make_report(
         feature_names=FEATURE_SCHEMA.names,
         evaluation=evaluation,
     )
-    return page, len(clips)
+
+
+def _with_cloud_scores(
+    clips: Iterable[ClipView], gt_of: Mapping[str, Path], evaluation: Evaluation
+) -> Iterator[ClipView]:
+    """``clips``, scoring on the way each fused cloud against its clip's GT scene (when it has both)."""
+    from annotate.evaluation.cloud import cloud_accuracy
+    from stages.common.layout import read_scene
+
+    for c in clips:
+        gt_path = gt_of.get(c.clip_id)
+        if c.fused_xyz is not None and len(c.fused_xyz) and c.scene is not None and gt_path is not None:
+            gt = read_scene(gt_path, load_images=False)
+            if gt.depths is not None:
+                evaluation.cloud_within[c.clip_id] = cloud_accuracy(
+                    c.fused_xyz, c.scene, gt, evaluation.cloud_tolerance
+                ).within
+        yield c
 
 
 def run(args: argparse.Namespace) -> int:

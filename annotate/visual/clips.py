@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,13 @@ class ClipView:
     sparse_rgb: np.ndarray | None = None
     fused_xyz: np.ndarray | None = None
     fused_rgb: np.ndarray | None = None
+
+    def release(self) -> None:
+        """Drop the frames and the geometry (rows, outcome and name stay): a report holds one clip's arrays
+        at a time."""
+        self.frames, self.scene, self.sparse_xyz, self.sparse_rgb, self.fused_xyz, self.fused_rgb = (
+            [], None, None, None, None, None
+        )  # fmt: skip
 
     @property
     def clip_id(self) -> str:
@@ -191,14 +199,21 @@ def all_outcomes(workdir: str | Path) -> list[ClipOutcome]:
 
 
 def load_clips(workdir: str | Path, wanted: list[str] | None = None, max_frames: int | None = None) -> list[ClipView]:
-    """Every clip of ``workdir`` (or those ``wanted``, see :func:`select_clips`), in source order. Clips
-    without a scene keep at most ``max_frames`` of ingest's frames, evenly spread (all when None)."""
+    """:func:`iter_clips` as a list."""
+    return list(iter_clips(workdir, wanted, max_frames))
+
+
+def iter_clips(
+    workdir: str | Path, wanted: list[str] | None = None, max_frames: int | None = None, limit: int | None = None
+) -> Iterator[ClipView]:
+    """Every clip of ``workdir`` (or those ``wanted``, see :func:`select_clips`; at most ``limit``), in
+    source order, each read when it is asked for. Clips without a scene keep at most ``max_frames`` of
+    ingest's frames, evenly spread (all when None)."""
     workdir = Path(workdir)
     every = all_outcomes(workdir)
-    outcomes = select_clips(every, wanted)
+    outcomes = select_clips(every, wanted)[:limit]
     names = _names(every)
     rows = {s: {r["clip_id"]: r for r in current_rows(workdir, s).to_pylist()} for s in stage_order(workdir)}
-    out = []
     for o in outcomes:
         v = ClipView(o, names[o.clip_id], {s: r[o.clip_id] for s, r in rows.items() if o.clip_id in r})
         ingest = _ingest_frames(workdir, v.rows.get("ingest"))
@@ -214,8 +229,7 @@ def load_clips(workdir: str | Path, wanted: list[str] | None = None, max_frames:
                 if im is not None:
                     v.frames.append(im)
                     v.frame_names.append(names_i[i])
-        out.append(v)
-    return out
+        yield v
 
 
 def _load_geometry(workdir: Path, v: ClipView, pred: Path, ingest: tuple[list[str], Path] | None) -> None:

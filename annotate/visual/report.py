@@ -19,7 +19,7 @@ import math
 import re
 import shutil
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,7 +126,7 @@ text-align:left;vertical-align:top}.row{display:flex;gap:1em;align-items:flex-st
 .badge{padding:1px 6px;border-radius:3px;color:#fff;font-size:12px}.ok{background:#2a7}.rejected{background:#c63}
 .failed{background:#b22}.index{display:flex;flex-wrap:wrap;gap:6px}.card{width:168px;font-size:11px;
 border:1px solid #ddd;padding:3px}.card a{color:#222;text-decoration:none}.bar{display:inline-block;height:10px;
-background:#36c;vertical-align:middle}.muted{color:#777}textarea{width:40em;height:8em}code{font-size:11px}"""
+background:#36c;vertical-align:middle}.muted{color:#777}textarea{width:40em;height:8em}code{font-size:11px;overflow-wrap:anywhere}"""
 
 _SCRIPT = """<script>
 function labelRows(){const rows=["clip_id,label"];
@@ -191,21 +191,18 @@ def _eval_html(clips: Sequence[ClipView], ev: Evaluation) -> str:
     return "".join(parts)
 
 
-def _index_html(clips: Sequence[ClipView], images: _Images, width: int) -> str:
-    parts = ["<h2>Clips</h2><div class='index'>"]
-    for ci, c in enumerate(clips):
-        pic = ""
-        if c.frames:
-            pic = images.img(f"c{ci}_index.png", thumb(c.frames[len(c.frames) // 2], width), f"{c.name}", rgb=True)
-        badge = '<span class="badge ok">accepted</span>' if c.accepted else (
-            f'<span class="badge {html.escape(c.rows.get(c.outcome.stage, {}).get("status", "rejected"))}">'
-            f"{html.escape(c.outcome.stage)}</span>"
-        )  # fmt: skip
-        code = f"<br><code>{html.escape(c.reason_code)}</code>" if c.reason_code else ""
-        parts.append(f'<div class="card"><a href="#{_anchor(c)}">{pic}<br><b>{html.escape(c.name)}</b></a> '
-                     f"{badge}{code}</div>")  # fmt: skip
-    parts.append("</div>")
-    return "".join(parts)
+def _card_html(ci: int, c: ClipView, images: _Images, width: int) -> str:
+    """The clip's card in the index: its middle frame, name, and where it stopped."""
+    pic = ""
+    if c.frames:
+        pic = images.img(f"c{ci}_index.png", thumb(c.frames[len(c.frames) // 2], width), c.name, rgb=True)
+    if c.accepted:
+        badge = '<span class="badge ok">accepted</span>'
+    else:
+        status = html.escape(c.rows.get(c.outcome.stage, {}).get("status", "rejected"))
+        badge = f'<span class="badge {status}">{html.escape(c.outcome.stage)}</span>'
+    code = f"<br><code>{html.escape(c.reason_code)}</code>" if c.reason_code else ""
+    return f'<div class="card"><a href="#{_anchor(c)}">{pic}<br><b>{html.escape(c.name)}</b></a> {badge}{code}</div>'
 
 
 def _rows_table(clip: ClipView) -> str:
@@ -285,7 +282,7 @@ def _clip_html(ci: int, clip: ClipView, images: _Images, ev: Evaluation | None, 
 
 
 def render_report(
-    clips: Sequence[ClipView],
+    clips: Iterable[ClipView],
     out_html: str | Path,
     *,
     title: str,
@@ -294,24 +291,32 @@ def render_report(
     evaluation: Evaluation | None = None,
     n_thumbs: int = 6,
     width: int = 160,
-) -> Path:
+) -> tuple[Path, int]:
     """Write the page (``title`` in its heading; ``order``: the stages in DAG order) and its image folder
-    (replaced if present); returns the page's path."""
+    (replaced if present); returns the page's path and how many clips it shows. Each clip is drawn as
+    it comes and then released (:meth:`ClipView.release`), so ``clips`` may be a lazy iterable; the
+    scores in ``evaluation`` are read once every clip is drawn."""
     out = Path(out_html)
     out.parent.mkdir(parents=True, exist_ok=True)
     images = _Images(out)
+    seen: list[ClipView] = []
+    sections, cards = [], []
+    for ci, clip in enumerate(clips):
+        cards.append(_card_html(ci, clip, images, width))
+        sections.append(_clip_html(ci, clip, images, evaluation, n_thumbs, width, feature_names))
+        clip.release()
+        seen.append(clip)
     body = [f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]  # fmt: skip
-    body.append(_funnel_html(clips, funnel(clips, order)))
+    body.append(_funnel_html(seen, funnel(seen, order)))
     if evaluation is not None:
-        body.append(_eval_html(clips, evaluation))
-    body.append(_index_html(clips, images, width))
-    for ci, clip in enumerate(clips):
-        body.append(_clip_html(ci, clip, images, evaluation, n_thumbs, width, feature_names))
+        body.append(_eval_html(seen, evaluation))
+    body.append("<h2>Clips</h2><div class='index'>" + "".join(cards) + "</div>")
+    body.extend(sections)
     body.append('<h2>Labels</h2><p>Clips with quality features have good / bad buttons; the box collects '
                 '<code>clip_id,label</code> lines for <code>annotate classifier train</code>.</p>'
                 '<textarea id="labels" readonly>clip_id,label</textarea><br>'
                 '<button id="download" type="button">download labels.csv</button>')  # fmt: skip
     body.append(_SCRIPT + "</body></html>\n")
     out.write_text("\n".join(body), encoding="utf-8")
-    return out
+    return out, len(seen)
