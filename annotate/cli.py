@@ -17,6 +17,8 @@ from annotate.logging_setup import setup_logging
 COMMANDS = (
     "run",
     "status",
+    "report",
+    "view",
     "manifest",
     "config",
     "synth",

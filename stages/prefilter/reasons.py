@@ -21,6 +21,7 @@ class ReasonCode(StrEnum):
     STATIONARY = "prefilter.stationary"
     ROTATION_ONLY = "prefilter.rotation_only"
     TEXTURELESS = "prefilter.textureless"
+    REPETITIVE_TEXTURE = "prefilter.repetitive_texture"
     DYNAMIC_DOMINANCE = "prefilter.dynamic_dominance"
     VLM_REJECT_HARD = "prefilter.vlm_reject_hard"
     VLM_REJECT_SOFT = "prefilter.vlm_reject_soft"
