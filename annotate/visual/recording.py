@@ -1,7 +1,4 @@
-"""A workdir's clips as a Rerun recording (https://rerun.io): open it in the Rerun viewer, or save it as
-an ``.rrd`` file.
-
-Entities, per clip ``clips/<name>`` (every entity static)::
+"""A workdir's clips as a Rerun recording (https://rerun.io), for the viewer or an ``.rrd`` file. Entities, per clip ``clips/<name>`` (every entity static)::
 
     status                          markdown: source, verdict, the stage that stopped it and why
     world/cameras/<frame>           camera-from-world transform and pinhole (the frustum), per frame
