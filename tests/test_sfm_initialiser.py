@@ -173,8 +173,13 @@ def test_weights_kind_is_read_from_the_keys(tmp_path):
     assert cams.cam_from_worlds.shape == (3, 3, 4) and cams.intrinsics.shape == (3, 3, 3)
     assert np.allclose(cams.intrinsics[:, 0, 2], 160 / 2 - 0.5) and np.allclose(cams.intrinsics[:, 1, 2], 60 - 0.5)
 
+    images = torch.rand(1, 2, 3, 112, 224)  # multiples of both patch sizes, 14 and 16
+    with torch.no_grad():  # the cameras-only path gives forward's cameras
+        torch.testing.assert_close(omega.cameras(images), omega(images)["pose_enc"], rtol=0, atol=0)
     vggt = load_camera_predictor(VGGT_FIXTURE / "state_dict.safetensors")
     assert vggt.kind == "vggt"
+    with torch.no_grad():
+        torch.testing.assert_close(vggt.model.cameras(images), vggt.model(images)["pose_enc"], rtol=0, atol=0)
     assert weights_kind(["camera_head.empty_pose_tokens", "aggregator.camera_token"]) == "vggt"
     torch.save({"encoder.weight": torch.zeros(2)}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError):

@@ -105,8 +105,8 @@ class CameraPredictor:
                 return to_frame_grid(k, model_hw, (h, w))
 
         with torch.no_grad():
-            out = self.model(images.to(self.device))
-        extrinsics, intrinsics = pose_encoding.decode(out["pose_enc"][0].double().cpu(), model_hw)
+            encoding = self.model.cameras(images.to(self.device))
+        extrinsics, intrinsics = pose_encoding.decode(encoding[0].double().cpu(), model_hw)
         return PredictedCameras(extrinsics.numpy(), to_frame(intrinsics.numpy()))
 
 

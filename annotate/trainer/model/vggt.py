@@ -220,6 +220,15 @@ class VGGT(nn.Module):
             "world_points_conf": points_conf,
         }
 
+    def cameras(self, images: Tensor) -> Tensor:
+        """Only the cameras: the last refinement's encodings ``[B, S, 9]``, without the depth and point heads."""
+        if images.dim() == 4:
+            images = images[None]
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=images.is_cuda):
+            tokens = self.aggregator(images)
+        with torch.autocast("cuda", enabled=False):
+            return self.camera_head(tokens)[-1]
+
     def load_weights(self, path: str | Path) -> None:
         """Load a local ``facebook/VGGT-1B`` ``model.pt`` (or a ``.safetensors`` of it); track-head keys are ignored."""
         state = {k: v for k, v in read_state_dict(path).items() if not k.startswith("track_head.")}

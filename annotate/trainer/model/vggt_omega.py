@@ -184,6 +184,15 @@ class VGGTOmega(nn.Module):
             out["patch_start"] = self.aggregator.patch_start
         return out
 
+    def cameras(self, images: Tensor) -> Tensor:
+        """Only the cameras: the 9-d encodings ``[B, S, 9]`` of ``forward``'s ``pose_enc``, without the dense head."""
+        if images.dim() == 4:
+            images = images[None]
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=images.is_cuda):
+            tokens = self.aggregator(images)
+        with torch.autocast("cuda", enabled=False):
+            return self.camera_head(tokens, self.aggregator.patch_start)
+
     def load_weights(self, path: str | Path) -> None:
         """Load a local checkpoint (released ``vggt_omega_*.pt``, pre-release key names, or ``.safetensors``)."""
         strict_load(self, to_release_keys(read_state_dict(path)), source=str(path))
