@@ -6,6 +6,8 @@ point at column u in image 0 is at u - fx B / Z = u - 8 in image 1: image 1 is i
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -161,6 +163,29 @@ def test_run_patchmatch_recovers_the_plane() -> None:
     y, x = np.mgrid[0:H, 0:W]
     left = (x >= 5) & (x < W - SHIFT - 5) & (y >= 5) & (y < H - 5)
     assert float(np.mean(np.abs(res.depths[1][left] - Z) < 0.01 * Z)) > 0.9
+
+
+@pytest.fixture
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_cost_chunks_on_several_threads_give_the_same_bits(one_torch_thread) -> None:
+    images, ks, cams = _pair()
+    vo = ViewOptions()
+    sources = select_sources_cameras(cams, vo)
+    ranges = depth_ranges_cameras(cams, sources, vo)
+    # 256-pixel chunks: each colour of the 40 x 56 frames is 5 chunks, so 3 threads share every evaluation
+    opts = PatchMatchOptions(levels=2, fine_iterations=2, geom_passes=1, chunk_pixels=256)
+    one = run_patchmatch(images, ks, cams, sources, ranges, opts=opts)
+    three = run_patchmatch(images, ks, cams, sources, ranges, opts=replace(opts, workers=3))
+    for name in ("depths", "normals", "costs"):
+        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+    inner = _interior().numpy()
+    assert float(np.mean(np.abs(three.depths[0].reshape(-1)[inner] - Z) < 0.01 * Z)) > 0.9
 
 
 def test_masked_pixels_get_no_depth() -> None:

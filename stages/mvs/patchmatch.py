@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from stages.common.geometry import relative_pose, scale_intrinsics
+from stages.mvs.chunks import run_chunks
 from stages.mvs.cost import (
     MAX_COST,
     CostOptions,
@@ -60,6 +61,9 @@ class PatchMatchOptions:
     max_cost_one_source: float = 0.08
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
+    #: CPU threads evaluating the cost's pixel chunks at once (eager CPU only; the results do not depend on it
+    #: on one torch intra-op thread: stages.mvs.chunks)
+    workers: int = 1
     seed: int = 0  #: random seed (results are deterministic per device)
     device: str = "cpu"  #: torch device
 
@@ -141,7 +145,8 @@ class _Frame:
         k = self.opts.top_k
         fn = _compiled_view_costs() if self.opts.compile else view_costs
         m = depth.shape[0]
-        for s in range(0, m, step):
+
+        def chunk(s: int) -> None:
             idx = (
                 torch.arange(s, s + step, device=depth.device).clamp_max(m - 1)
                 if self.opts.compile
@@ -151,6 +156,9 @@ class _Frame:
             c = fn(sub, depth[idx], normal[idx], self.views, self.offsets, self.opts.cost, self.geometric)
             n_out = min(step, m - s)
             out[s : s + n_out] = aggregate(c, k)[:n_out]
+
+        workers = 1 if self.opts.compile or depth.device.type != "cpu" else self.opts.workers
+        run_chunks(chunk, range(0, m, step), workers)
         return out
 
     def full_cost(self, depth: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
