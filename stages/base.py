@@ -255,12 +255,21 @@ class Stage(abc.ABC):
         this). The local executor budgets these across its workers; Ray schedules by them."""
         return self.resources
 
+    def max_cpus(self) -> float:
+        """The most CPUs, one thread each, a task of this stage puts to use under the current config: the
+        local executor grants up to this many (:meth:`with_threads`) to a task that would otherwise leave
+        CPUs idle (fewer tasks ready than CPUs free). A stage raises it above :meth:`task_resources` only
+        where more threads cannot change its output beyond what its configured threads already let vary: a
+        stage on one thread whose output depends on its threads stays on one. ``math.inf``: as many as are
+        free. Default: the request's cpus."""
+        return self.task_resources().cpus
+
     def with_threads(self, threads: int) -> Stage:
-        """This stage on at most ``threads`` CPU threads: for a task granted fewer CPUs than
-        :meth:`task_resources` asks (the local executor's budget), and for ``annotate run --reproducible``
-        (one thread; there the config hash records it). Threads should change only speed (beyond the
-        run-to-run variation of multi-threaded libraries); stages with a thread setting return a copy with
-        it lowered. Default: the stage itself."""
+        """This stage on ``threads`` CPU threads, within [1, :meth:`max_cpus`]: for a task granted fewer
+        CPUs than :meth:`task_resources` asks or more that would otherwise sit idle (the local executor's
+        budget), and for ``annotate run --reproducible`` (one thread; there the config hash records it).
+        Threads change only speed (beyond the run-to-run variation of multi-threaded libraries); stages
+        with a thread setting return a copy with it set. Default: the stage itself."""
         return self
 
     def _with_config(self, **changes: Any) -> Self:

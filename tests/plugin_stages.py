@@ -4,7 +4,7 @@ colorstats). Both are deterministic, so resumed and uninterrupted runs must agre
 
 Both can append their start and end times to ``times_log`` (one line per task, ``stage clip start end
 cpus``, the cpus granted), for tests of the executor's budget; ``colorstats.cpus`` and ``.memory_mb`` are
-its task's request."""
+its task's request, ``.most`` the most cpus it takes."""
 
 from __future__ import annotations
 
@@ -41,6 +41,7 @@ class ColorConfig(StageConfig):
     reject_code: str = ""  #: the rejection's reason code (empty: none given)
     crash_on: str = ""  #: kill the worker process (as a segfault in native code would)
     cpus: float = 1.0  #: the task's cpus request
+    most: float = 0.0  #: the most cpus its task puts to use when they would sit idle (0: its request)
     memory_mb: int = 100  #: the task's memory request
     times_log: str = ""  #: append "stage clip start end cpus" here
 
@@ -76,8 +77,11 @@ class ColorStats(Stage):
     def task_resources(self):
         return Resources(cpus=self.config.cpus, memory_mb=self.config.memory_mb)
 
+    def max_cpus(self):
+        return self.config.most or self.config.cpus
+
     def with_threads(self, threads):
-        return self._with_config(cpus=float(threads))
+        return self._with_config(cpus=float(min(threads, self.max_cpus())))
 
     def process(self, clip, upstream, ctx):
         cfg = self.config

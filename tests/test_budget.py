@@ -1,6 +1,7 @@
 """The local executor's budget: the tasks in flight never hold more CPUs than it allows, a task gets the
-CPUs that are free when fewer than it asks for are, one asking for more memory than the budget still runs
-(alone), and the stages' requests follow their thread settings."""
+CPUs that are free when fewer than it asks for are and its share of them, up to its stage's most, when
+fewer tasks are ready than CPUs free; one asking for more memory than the budget still runs (alone), and the
+stages' requests follow their thread settings."""
 
 from __future__ import annotations
 
@@ -43,8 +44,10 @@ def _peak(intervals: list[tuple[str, float, float, float]]) -> tuple[float, int]
     return peak_cpus, peak_n
 
 
-def _run(tmp_path: Path, name: str, colorstats: dict, workers: int = 3, cpus: float = 2.0, memory_gb=None):
-    folders = [make_image_folder(tmp_path / "in" / f"clip{i}", n=3, seed=i) for i in range(4)]
+def _run(
+    tmp_path: Path, name: str, colorstats: dict, workers: int = 3, cpus: float = 2.0, memory_gb=None, clips: int = 4
+):
+    folders = [make_image_folder(tmp_path / "in" / f"clip{i}", n=3, seed=i) for i in range(clips)]
     lst = write_list(tmp_path / "videos.txt", folders)
     log_file = tmp_path / f"{name}.times"
     config = {
@@ -56,7 +59,7 @@ def _run(tmp_path: Path, name: str, colorstats: dict, workers: int = 3, cpus: fl
     assert executor.budget.cpus == cpus
     summary = run_pipeline(tmp_path / name, lst, config=config, executor=executor)
     assert {st: dict(c) for st, c in summary.counts.items()} == {
-        s: {"ok": 4} for s in ("ingest", "colorstats", "summary")
+        s: {"ok": clips} for s in ("ingest", "colorstats", "summary")
     }
     return _intervals(log_file)
 
@@ -77,6 +80,19 @@ def test_a_task_gets_the_cpus_that_are_free_and_never_more_than_the_budget(tmp_p
     assert 1.0 in grants  # one started beside a summary task instead of waiting for both cores
     peak_cpus, peak_n = _peak(intervals)
     assert peak_cpus <= 2.0 + 1e-9 and peak_n == 2
+
+
+def test_a_task_alone_gets_the_idle_cpus_up_to_its_stages_most(tmp_path):
+    # colorstats asks for 1 cpu and puts up to 4 to use: one clip's task has the whole 2-cpu budget; four
+    # clips on 3 cpus share them, never holding more together
+    intervals = _run(tmp_path / "a", "one", {"cpus": 1.0, "most": 4.0}, clips=1)
+    assert [c for st, _, _, c in intervals if st == "colorstats"] == [2.0]
+    assert [c for st, _, _, c in intervals if st == "summary"] == [1.0]  # its stage puts no more to use
+    intervals = _run(tmp_path / "b", "four", {"cpus": 1.0, "most": 4.0}, cpus=3.0)
+    grants = [c for st, _, _, c in intervals if st == "colorstats"]
+    assert len(grants) == 4 and set(grants) <= {1.0, 2.0, 3.0}
+    peak_cpus, _ = _peak(intervals)
+    assert peak_cpus <= 3.0 + 1e-9
 
 
 def test_a_task_asking_for_more_memory_than_the_budget_runs_alone(tmp_path, caplog):
@@ -105,6 +121,14 @@ def test_budget_grants():
     half = Resources(cpus=0.5, memory_mb=10)
     assert b.grant(Resources(cpus=1.5, memory_mb=0), half, alone=False) == half
     assert b.grant(Resources(cpus=1.8, memory_mb=0), half, alone=False) is None
+    # more than the request when fewer tasks are ready than cpus free: the share, up to the most
+    eight = Budget(cpus=8, memory_mb=4096)
+    assert eight.grant(none, one, alone=True, most=float("inf")) == Resources(cpus=8, memory_mb=1000)
+    assert eight.grant(none, one, alone=True, most=3.0) == Resources(cpus=3, memory_mb=1000)
+    assert eight.grant(none, one, alone=True, most=float("inf"), sharers=3) == Resources(cpus=2, memory_mb=1000)
+    assert eight.grant(one, two, alone=False, most=float("inf"), sharers=2) == Resources(cpus=3, memory_mb=1000)
+    assert eight.grant(none, two, alone=True, most=float("inf"), sharers=8) == two  # never under the request
+    assert eight.grant(none, one, alone=True) == one  # without a most, the request
     with pytest.raises(ValueError):
         Budget(cpus=0, memory_mb=10)
     machine = Budget.of_machine()
@@ -119,7 +143,11 @@ def test_stage_requests_follow_their_thread_settings():
     assert sfm().task_resources().cpus == 2.0
     assert sfm().with_threads(1).config == sfm.Config(num_threads=1)
     assert sfm(sfm.Config(num_threads=1)).with_threads(2).config.num_threads == 1  # never raised
-    assert matches().with_threads(1).config.threads == 1 and mvs().with_threads(4).config.threads == 1
+    assert sfm(sfm.Config(num_threads=1)).max_cpus() == 1.0 and sfm().max_cpus() == float("inf")
+    assert sfm().with_threads(6).config.num_threads == 6
+    assert matches().with_threads(1).config.threads == 1 and mvs().with_threads(4).config.threads == 4
+    assert matches().max_cpus() == float("inf") and matches().with_threads(5).config.threads == 5
+    assert mvs(mvs.Config(device="cuda")).max_cpus() == 1.0 and mvs(mvs.Config(compile=True)).max_cpus() == 1.0
     assert sfm(sfm.Config(num_threads=1)).task_resources().cpus == 1.0
     assert sfm(sfm.Config(num_threads=1)).task_resources().memory_mb == sfm.resources.memory_mb
     assert matches(matches.Config(threads=3)).task_resources().cpus == 3.0
@@ -160,7 +188,8 @@ def test_single_threaded_sets_every_thread_setting_to_one():
 
 def test_reproducible_runs_on_the_pool_write_identical_outputs(tmp_path):
     """``--reproducible`` on 2 workers: the stages run on their one-thread configs (their config hashes
-    say so) and ingest, matches and sfm write the same bytes twice. (This small clip's models happen to be
+    say so; matches, whose output does not depend on its threads, may take the idle CPU) and ingest,
+    matches and sfm write the same bytes twice. (This small clip's models happen to be
     identical on 2 threads too; fox's, whose adjustments run multi-threaded, are not: docs/benchmarks.md,
     "Reproducibility".)"""
     from annotate.synth.writer import synth_clip

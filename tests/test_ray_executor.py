@@ -12,6 +12,7 @@ from runner_helpers import make_image_folder, workdir_snapshot, write_list
 
 from annotate.inputs import parse_list
 from annotate.pipeline import RunConfig, configured_pipeline, make_executor, select
+from annotate.runner.budget import available_cpus
 from annotate.runner.driver import Driver
 from manifests.parquet_io import read_latest
 
@@ -46,3 +47,18 @@ def test_ray_equals_local(tmp_path, shared_data, monkeypatch):
     statuses = sorted(r["status"] for r in read_latest(tmp_path / "ray", "ingest").to_pylist())
     assert statuses == ["failed", "ok", "ok", "ok", "ok"]
     assert len(read_latest(tmp_path / "ray", "summary").to_pylist()) == 3  # c1 failed in colorstats
+
+
+@pytest.mark.slow
+def test_ray_gets_the_stages_requests_and_no_more(tmp_path, monkeypatch):
+    """Ray schedules each task by its stage's request; the idle CPUs the local pool adds are its own."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    lst = write_list(tmp_path / "videos.txt", [make_image_folder(tmp_path / "in" / "c0", n=3)])
+    log_file = tmp_path / "times"
+    config = {"ingest": {"max_side": 64}, "colorstats": {"cpus": 1.0, "most": 4.0, "times_log": str(log_file)}}
+    for kind in ("ray", "local"):
+        _run(tmp_path / kind, lst, kind, config)
+    cpus = [line.split()[-1] for line in log_file.read_text().splitlines()]
+    assert cpus[0] == "1.0"  # ray: the request
+    assert float(cpus[1]) == min(4.0, available_cpus())  # local: every idle CPU, up to the stage's most

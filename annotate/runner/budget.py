@@ -1,16 +1,17 @@
 """The local executor's machine budget: how many CPUs and how much memory the tasks in flight may ask for
-together, so that ``--workers`` processes whose stages each start several threads do not oversubscribe the
-machine (two ``sfm`` tasks of 2 threads each on 2 cores), and tasks that each hold GBs do not run the
-machine out of memory. Ray does the same from the same requests (:meth:`stages.base.Stage.task_resources`).
+together, so that ``--workers`` processes whose stages each start several threads neither oversubscribe the
+machine nor run it out of memory. Ray schedules by the same requests (:meth:`stages.base.Stage.task_resources`).
 
 A task starts when its memory fits beside what is in flight (or nothing is in flight: a task that asks for
 more memory than the machine has runs alone rather than never) and at least one CPU is free. It is granted
-the CPUs it asks for, or the whole CPUs that are free when fewer are: a stage asking for 2 threads while a
-1-CPU task holds one of 2 cores runs on 1 thread rather than leaving that core idle until both are free
-(waiting for the whole request is much slower: docs/benchmarks.md). The thread count
-is not part of what a task computes: the matches stage writes identical matches on 1 and 2 threads (tested),
-and COLMAP's models on 2 threads vary from run to run anyway. A stage set to 1 thread always gets 1 and
-stays bit-reproducible.
+the CPUs it asks for, or the whole CPUs that are free when fewer are (a 2-thread stage beside a 1-CPU task on
+2 cores runs on 1 thread rather than waiting, which is much slower: docs/benchmarks.md). When fewer tasks are
+ready to start than CPUs are free, each gets its share of the free CPUs, up to its stage's
+:meth:`~stages.base.Stage.max_cpus`, so one clip, or the last clip of a run, uses every core.
+
+Threads are not part of what a task computes: mvs's depths and matches' matches are the same on any number
+(tested), and COLMAP's models on 2 threads vary from run to run anyway. A stage whose output depends on its
+threads and is set to 1 always gets 1 and stays bit-reproducible (``--reproducible``).
 """
 
 from __future__ import annotations
@@ -69,14 +70,21 @@ class Budget:
             float(available_memory_mb() if memory_mb is None else memory_mb),
         )
 
-    def grant(self, in_use: Resources, request: Resources, alone: bool) -> Resources | None:
+    def grant(
+        self, in_use: Resources, request: Resources, alone: bool, most: float | None = None, sharers: int = 1
+    ) -> Resources | None:
         """What a task asking for ``request`` gets if it starts now, while ``in_use`` is taken (``alone``:
         nothing is), or None when it must wait: its request, with ``cpus`` cut to the whole CPUs free
-        when fewer are free (at least one must be)."""
+        when fewer are free (at least one must be), or raised towards ``most`` (the stage's
+        :meth:`~stages.base.Stage.max_cpus`; None: the request) when its share of the free CPUs is larger:
+        the whole free CPUs divided among the ``sharers`` tasks ready to start now, itself included."""
         free = self.cpus - in_use.cpus
         if not alone and in_use.memory_mb + request.memory_mb > self.memory_mb + 1e-9:
             return None
         if request.cpus <= free + 1e-9:
+            share = math.floor((free + 1e-9) / max(1, sharers))
+            if most is not None and most > request.cpus and share > request.cpus:
+                return replace(request, cpus=float(min(most, share)))
             return request
         whole = math.floor(free + 1e-9)
         if whole >= 1:

@@ -225,9 +225,11 @@ class Driver:
         in_flight: dict[Any, Task] = {}
         # What each stage's task asks for, and what the tasks in flight were granted together: under a
         # budget (the local pool) a task starts only with its memory and a CPU free, on the threads that
-        # are free (annotate.runner.budget), so the workers never oversubscribe the machine.
+        # are free, up to its share of them when fewer tasks are ready than CPUs free (most: its stage's
+        # max_cpus; annotate.runner.budget), so the workers neither oversubscribe the machine nor leave it idle.
         budget = self.executor.budget
         needs = {name: self.pipeline[name].task_resources() for name in self.selected}
+        most = {name: self.pipeline[name].max_cpus() for name in self.selected}
         granted: dict[Any, Resources] = {}
         in_use = Resources(cpus=0.0, gpus=0.0, memory_mb=0)
         if budget is not None:
@@ -244,7 +246,7 @@ class Driver:
             """Submit ``task`` on ``grant`` (None: its whole request); returns the task as submitted."""
             nonlocal in_use
             grant = grant or needs[task.stage.name]
-            task = replace(task, threads=max(1, int(grant.cpus)) if grant.cpus < needs[task.stage.name].cpus else None)
+            task = replace(task, threads=max(1, int(grant.cpus)) if grant.cpus != needs[task.stage.name].cpus else None)
             handle = self.executor.submit(task)
             in_flight[handle] = task
             granted[handle] = grant
@@ -263,11 +265,17 @@ class Driver:
             while ready or in_flight or suspects:
                 if suspects and not in_flight:
                     suspect = suspects.popleft()
-                    alone = None if budget is None else budget.grant(in_use, needs[suspect.stage.name], alone=True)
+                    name = suspect.stage.name
+                    alone = None if budget is None else budget.grant(in_use, needs[name], True, most[name])
                     solo = start(suspect, alone)
                 while solo is None and not suspects and ready and len(in_flight) < self.executor.slots:
                     _, _, clip_id, name = ready[0]
-                    grant = None if budget is None else budget.grant(in_use, needs[name], alone=not in_flight)
+                    sharers = min(len(ready), self.executor.slots - len(in_flight))
+                    grant = (
+                        None
+                        if budget is None
+                        else budget.grant(in_use, needs[name], not in_flight, most[name], sharers)
+                    )
                     if budget is not None and grant is None:
                         break  # the head waits for room: no smaller task overtakes it, so none starves
                     heapq.heappop(ready)

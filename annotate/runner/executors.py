@@ -7,7 +7,7 @@ cannot tell them apart and both produce the same manifests.
   pool; the pool is rebuilt and the task is reported as lost so the driver can retry it. Its
   :class:`~annotate.runner.budget.Budget` (the machine's CPUs and memory unless given) caps what the tasks
   in flight hold together; the driver starts a task when its memory and a CPU are free, on the CPUs that
-  are (at most what it asks for).
+  are (at most what it asks for, or its share of the idle ones up to its stage's ``max_cpus``).
 - :class:`RayExecutor`: Ray tasks with per-stage resource requests (cpus, gpus, memory).
 """
 

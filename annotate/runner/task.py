@@ -37,7 +37,7 @@ class Task:
     upstream_rows: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: what ``config_hash`` covers (annotate.runner.provenance.hash_payload); None: the stage's, without upstream
     settings: dict[str, Any] | None = None
-    #: CPU threads granted when fewer than the stage asks for (the local budget); None: as configured
+    #: CPU threads granted when other than the stage asks for (the local budget); None: as configured
     threads: int | None = None
 
     @property
