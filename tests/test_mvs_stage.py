@@ -105,6 +105,30 @@ def test_one_frame_is_rejected_and_configs_are_checked(tmp_path: Path, people: S
         MVSStage.Config.from_dict({"backend": "openmvs"})
 
 
+def test_granted_threads_change_no_output(tmp_path: Path) -> None:
+    """The local pool may grant the stage any number of threads: its artifacts are the same bytes."""
+    import torch
+
+    scene = render_preset("static-orbit", seed=0, n_frames=4, size=(96, 72)).to_scene()
+    up = {"sfm": _sfm_dir(tmp_path, scene)}
+    stage = MVSStage(MVSStage.Config.from_dict(FAST))
+    granted = stage.with_threads(3)
+    assert stage.max_cpus() == float("inf") and granted.config.threads == 3
+    assert stage.with_threads(1) is stage and granted.task_resources().cpus == 3.0
+    before = torch.get_num_threads()
+    try:
+        for name, st in (("one", stage), ("three", granted)):
+            assert st.process(CLIP, {}, _ctx(tmp_path, name, up)).status == Status.OK
+    finally:
+        torch.set_num_threads(before)
+    files = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*") if p.is_file())
+    assert any(f.parts[0] == "dense" for f in files) and any("depths" in f.parts for f in files)
+    for f in files:
+        assert (tmp_path / "one" / f).read_bytes() == (tmp_path / "three" / f).read_bytes(), f
+    colmap = MVSStage(MVSStage.Config(backend="colmap"))
+    assert colmap.max_cpus() == 1.0 and colmap.with_threads(4).config.threads == 1
+
+
 @pytest.mark.skipif(pycolmap.has_cuda, reason="pycolmap here has CUDA")
 def test_colmap_backend_names_the_fix_without_cuda(tmp_path: Path, people: Scene) -> None:
     up = {"sfm": _sfm_dir(tmp_path, people)}

@@ -76,8 +76,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--reproducible",
         action="store_true",
-        help="run every stage on one thread: two runs write byte-identical outputs (a batch loses little: "
-        "the local pool runs one such task per CPU)",
+        help="run every stage on one thread (the local pool still adds idle CPUs to stages whose output does "
+        "not depend on their threads): two runs write byte-identical outputs (a batch loses little: the local "
+        "pool runs one such task per CPU)",
     )
     p.add_argument("--ray-address", help="address of a running Ray cluster (e.g. auto); default: start a local one")
     p.add_argument(

@@ -175,8 +175,14 @@ class MatchesStage(Stage):
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.threads))
 
+    def max_cpus(self) -> float:
+        """Any number: the threads detect frames and verify pairs each on their own, seeded per pair, so the
+        matches do not depend on them (tested)."""
+        return float("inf")
+
     def with_threads(self, threads: int) -> Stage:
-        return self if threads >= self.config.threads else self._with_config(threads=max(1, threads))
+        threads = max(1, threads)
+        return self if threads == self.config.threads else self._with_config(threads=threads)
 
     def setup(self) -> None:
         self._lightglue: LightGlueBackend | None = None

@@ -50,7 +50,9 @@ class Config(StageConfig):
 
     backend: Literal["patchmatch", "colmap"] = "patchmatch"  #: MVS implementation
     device: str = "auto"  #: patchmatch torch device: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
-    threads: int = 1  #: torch CPU threads (0 = the stage's cpus resource); 1: clips run in parallel instead
+    #: CPU threads of the patchmatch cost (0 = the stage's cpus resource); the local pool adds CPUs that would sit
+    #: idle, and the depths do not depend on it (stages.mvs.chunks)
+    threads: int = 1
     num_sources: int = 4  #: source views per frame
     levels: int = 2  #: pyramid levels (1 = full resolution only)
     coarse_iterations: int = 4  #: red-black sweeps per coarse level
@@ -113,6 +115,7 @@ class Config(StageConfig):
             max_cost_one_source=self.max_cost_one_source,
             seed=self.seed,
             compile=self.compile,
+            workers=max(1, self.threads),
             device=device,
         )
 
@@ -198,8 +201,16 @@ class MVSStage(Stage):
         gpu = cfg.backend == "colmap" or cfg.device.startswith("cuda")
         return replace(self.resources, cpus=float(cfg.threads or self.resources.cpus), gpus=1.0 if gpu else 0.0)
 
+    def max_cpus(self) -> float:
+        """Any number for patchmatch on the CPU (``auto`` included), whose depths do not depend on its
+        threads; the request for COLMAP, CUDA and ``compile``, which evaluate the cost in one thread."""
+        cfg = self.config
+        cpu = cfg.backend == "patchmatch" and cfg.device in ("auto", "cpu") and not cfg.compile
+        return float("inf") if cpu else self.task_resources().cpus
+
     def with_threads(self, threads: int) -> Stage:
-        return self if threads >= self.task_resources().cpus else self._with_config(threads=max(1, threads))
+        threads = int(max(1, min(threads, self.max_cpus())))
+        return self if threads == self.task_resources().cpus else self._with_config(threads=threads)
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg: Config = self.config  # type: ignore[assignment]
@@ -255,7 +266,7 @@ class MVSStage(Stage):
 
             device = pick_device(cfg.device)
             if device == "cpu":
-                torch.set_num_threads(cfg.threads or max(1, int(self.resources.cpus)))
+                torch.set_num_threads(1)  # the threads evaluate cost chunks each (stages.mvs.chunks)
             res = run_patchmatch(
                 scene.images,
                 scene.intrinsics,

@@ -315,8 +315,14 @@ class SfmStage(Stage):
     def task_resources(self) -> Resources:
         return replace(self.resources, cpus=float(self.config.num_threads))
 
+    def max_cpus(self) -> float:
+        """One thread stays one (bit-reproducible models); on two or more COLMAP's models vary from run to run
+        anyway, so a task takes the CPUs that would sit idle."""
+        return 1.0 if self.config.num_threads == 1 else float("inf")
+
     def with_threads(self, threads: int) -> Stage:
-        return self if threads >= self.config.num_threads else self._with_config(num_threads=max(1, threads))
+        threads = int(max(1, min(threads, self.max_cpus())))
+        return self if threads == self.config.num_threads else self._with_config(num_threads=threads)
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
         cfg = self.config
