@@ -49,8 +49,8 @@ def _peak_mb() -> float:
 
 
 def speed(args: argparse.Namespace) -> None:
-    torch.set_num_threads(args.threads)
-    cfg = MVSStage.Config.from_dict(json.loads(args.mvs))
+    torch.set_num_threads(1)  # as the stage runs it: the threads evaluate cost chunks (stages.mvs.chunks)
+    cfg = MVSStage.Config.from_dict({**json.loads(args.mvs), "threads": args.threads})
     print(
         f"threads={args.threads}  frames={args.frames}  mvs config {args.mvs} (load: {Path('/proc/loadavg').read_text().split()[0]})"
     )
