@@ -3,11 +3,12 @@ local pool and on Ray, from scratch. Per run it prints frames per second (frames
 stage's share of the summed task seconds, and CPU use: busy core-seconds of the run's whole process tree
 (psutil, sampled every ``--sample`` seconds) over wall seconds, over the whole run and while any clip is in mvs.
 
-Cases: ``long``, KITTI sequence ``kitti_odometry_seq_a`` (51 frames at 640x194, the ingest default size);
+Cases: ``long``, KITTI sequence ``kitti_odometry_seq_a`` (51 frames at 640x194, the stages' defaults);
 ``corpus``, 12 synthetic clips (``static-orbit`` and ``dynamic-people``, seeds 0-5, ``--corpus-frames`` frames
-at ``--corpus-size``, the lighter PatchMatch of ``make run``). ``--quick``: 24 KITTI frames at 256 px with that
-PatchMatch, and 12 clips of 8 frames at 128x96. On a shared machine the wall time
-and CPU use depend on the load (``uptime``): the CPU use is the share of the machine the run got.
+at ``--corpus-size``, the lighter PatchMatch of ``make run``). ``--quick``: a 32-frame ``static-orbit``
+image folder at 192x144 with that PatchMatch for the long clip (24 KITTI frames at 256 px fail sfm's
+pose-uncertainty check), and 12 clips of 8 frames at 128x96 (most of which sfm rejects at that size). On a
+shared machine wall time and CPU use depend on the load (``uptime``): the CPU use is the share the run got.
 
     python benchmarks/bench_throughput.py [--quick] [--executors local,ray] [--cases long,corpus] [-j 2] [--out DIR]
 """
@@ -162,12 +163,19 @@ def table(results: list[Result]) -> str:
 
 
 def long_inputs(out: Path, quick: bool) -> tuple[Path, Path]:
-    """The KITTI list file and its config."""
+    """The long clip's list file and config: KITTI at the ingest defaults, or (``quick``) a 32-frame
+    ``static-orbit`` image folder at 192x144 with the lighter PatchMatch."""
     lst = out / "long.txt"
-    lst.write_text(f"{shared_data() / KITTI / 'image_l'}\n")
     cfg = out / "long.toml"
-    text = "[ingest]\nmax_frames = 24\nmax_side = 256\n\n" + LIGHT_MVS if quick else "[ingest]\nmax_side = 640\n"
-    cfg.write_text(text)
+    if quick:
+        from annotate.synth.writer import synth_clip
+
+        clip = synth_clip(out / "long", "static-orbit", seed=0, n_frames=32, size=(192, 144))
+        lst.write_text(f"{clip.frames}\n")
+        cfg.write_text(LIGHT_MVS)
+    else:
+        lst.write_text(f"{shared_data() / KITTI / 'image_l'}\n")
+        cfg.write_text("")
     return lst, cfg
 
 
@@ -202,7 +210,7 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="24 KITTI frames at 256 px, 12 clips of 8 frames at 128x96")
+    ap.add_argument("--quick", action="store_true", help="a 32-frame synthetic long clip, 12 clips of 8 frames")
     ap.add_argument("--cases", default="long,corpus", help="long, corpus or both (comma-separated)")
     ap.add_argument("--executors", default="local,ray", help="local, ray or both (comma-separated)")
     ap.add_argument("-j", "--workers", type=int, default=2, help="local: worker processes; ray: CPUs (default 2)")

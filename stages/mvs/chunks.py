@@ -2,8 +2,8 @@
 
 Each chunk is computed whole by one thread, with the same operations in the same order whatever the number
 of threads: on one torch intra-op thread (``torch.set_num_threads(1)``) the costs are bit-identical for any
-``workers``. PyTorch releases the GIL inside its operators, and a chunk's operators each run for about a
-millisecond, so the threads rarely wait on one another.
+``workers``. PyTorch releases the GIL inside its operators, so the threads overlap but for the Python
+between operators.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 @functools.cache
 def _pool(workers: int) -> ThreadPoolExecutor:
-    # one pool per size, kept for the life of the process: a clip calls the cost some ten thousand times
+    # one pool per size, kept for the life of the process: a clip evaluates the cost thousands of times
     return ThreadPoolExecutor(workers, thread_name_prefix=f"mvs-chunks-{workers}")
 
 
