@@ -14,7 +14,13 @@ import torch
 
 from stages.mvs.cost import CostOptions, ViewGeometry, aggregate, patch_offsets, ref_patches, view_costs
 from stages.mvs.patchmatch import PatchMatchOptions, run_patchmatch
-from stages.mvs.propagation import PropagationOptions, checkerboard, patchmatch_sweeps, transfer_depth
+from stages.mvs.propagation import (
+    PropagationOptions,
+    checkerboard,
+    first_min,
+    patchmatch_sweeps,
+    transfer_depth,
+)
 from stages.mvs.views import ViewOptions, depth_ranges_cameras, select_sources_cameras
 
 H, W, FX, B, Z, SHIFT = 40, 56, 80.0, 0.2, 2.0, 8
@@ -98,6 +104,14 @@ def test_geometric_term_is_zero_for_consistent_source_depth() -> None:
     far = _views(images, ks, torch.full((1, H, W), 1.0))
     geo_far = view_costs(ref, torch.full((m,), Z), fronto, far, offsets, opts, geometric=True)[0]
     assert torch.allclose(geo_far - photo, torch.full_like(photo, opts.geom_weight * opts.geom_max_error), atol=1e-3)
+
+
+def test_first_min_is_argmin() -> None:
+    gen = torch.Generator().manual_seed(0)
+    costs = torch.randint(0, 4, (4, 3, 500), generator=gen).float()  # many ties: the first lowest wins
+    assert torch.equal(first_min(costs), costs.argmin(1, keepdim=True))
+    costs = torch.rand(4, 5, 500, generator=gen)
+    assert torch.equal(first_min(costs), costs.argmin(1, keepdim=True))
 
 
 def test_transfer_depth_follows_the_plane() -> None:

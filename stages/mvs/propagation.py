@@ -93,6 +93,20 @@ def transfer_depth(
     return torch.where((den < -1e-6) & (d > 0), d, torch.zeros_like(d))
 
 
+def first_min(costs: torch.Tensor) -> torch.Tensor:
+    """(D, 1, M) index along dim 1 of the first lowest of the (D, K, M) ``costs``: ``argmin(1, keepdim=True)``
+    for costs without NaN, by K - 1 comparisons (torch's argmin over a short middle dimension is some 20 times
+    slower on CPU)."""
+    best_i = torch.zeros_like(costs[:, :1], dtype=torch.long)
+    best = costs[:, :1]
+    for k in range(1, costs.shape[1]):
+        c = costs[:, k : k + 1]
+        lower = c < best
+        best_i = torch.where(lower, k, best_i)
+        best = torch.where(lower, c, best)
+    return best_i
+
+
 #: cost_fn(colour, depth (M,), normal (M, 3)) -> multi-view cost (M,) of those pixels.
 CostFn = Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -126,7 +140,7 @@ def patchmatch_sweeps(
             cand_d: list[torch.Tensor] = []
             cand_n: list[torch.Tensor] = []
             nb_cost = cost[nb]  # (4, K, M)
-            best = nb_cost.argmin(1, keepdim=True)
+            best = first_min(nb_cost)
             chosen = torch.gather(nb, 1, best)[:, 0]  # (4, M)
             for row in chosen:
                 n_nb = normal[row]
