@@ -6,13 +6,21 @@ point at column u in image 0 is at u - fx B / Z = u - 8 in image 1: image 1 is i
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
 from stages.mvs.cost import CostOptions, ViewGeometry, aggregate, patch_offsets, ref_patches, view_costs
 from stages.mvs.patchmatch import PatchMatchOptions, run_patchmatch
-from stages.mvs.propagation import PropagationOptions, checkerboard, patchmatch_sweeps, transfer_depth
+from stages.mvs.propagation import (
+    PropagationOptions,
+    checkerboard,
+    first_min,
+    patchmatch_sweeps,
+    transfer_depth,
+)
 from stages.mvs.views import ViewOptions, depth_ranges_cameras, select_sources_cameras
 
 H, W, FX, B, Z, SHIFT = 40, 56, 80.0, 0.2, 2.0, 8
@@ -98,6 +106,14 @@ def test_geometric_term_is_zero_for_consistent_source_depth() -> None:
     assert torch.allclose(geo_far - photo, torch.full_like(photo, opts.geom_weight * opts.geom_max_error), atol=1e-3)
 
 
+def test_first_min_is_argmin() -> None:
+    gen = torch.Generator().manual_seed(0)
+    costs = torch.randint(0, 4, (4, 3, 500), generator=gen).float()  # many ties: the first lowest wins
+    assert torch.equal(first_min(costs), costs.argmin(1, keepdim=True))
+    costs = torch.rand(4, 5, 500, generator=gen)
+    assert torch.equal(first_min(costs), costs.argmin(1, keepdim=True))
+
+
 def test_transfer_depth_follows_the_plane() -> None:
     k_inv = torch.tensor(np.linalg.inv(_pair()[1][0]), dtype=torch.float32)
     ray_nb = torch.tensor([[10.0, 5.0, 1.0]]) @ k_inv.T
@@ -161,6 +177,29 @@ def test_run_patchmatch_recovers_the_plane() -> None:
     y, x = np.mgrid[0:H, 0:W]
     left = (x >= 5) & (x < W - SHIFT - 5) & (y >= 5) & (y < H - 5)
     assert float(np.mean(np.abs(res.depths[1][left] - Z) < 0.01 * Z)) > 0.9
+
+
+@pytest.fixture
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_cost_chunks_on_several_threads_give_the_same_bits(one_torch_thread) -> None:
+    images, ks, cams = _pair()
+    vo = ViewOptions()
+    sources = select_sources_cameras(cams, vo)
+    ranges = depth_ranges_cameras(cams, sources, vo)
+    # 256-pixel chunks: each colour of the 40 x 56 frames is 5 chunks, so 3 threads share every evaluation
+    opts = PatchMatchOptions(levels=2, fine_iterations=2, geom_passes=1, chunk_pixels=256)
+    one = run_patchmatch(images, ks, cams, sources, ranges, opts=opts)
+    three = run_patchmatch(images, ks, cams, sources, ranges, opts=replace(opts, workers=3))
+    for name in ("depths", "normals", "costs"):
+        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+    inner = _interior().numpy()
+    assert float(np.mean(np.abs(three.depths[0].reshape(-1)[inner] - Z) < 0.01 * Z)) > 0.9
 
 
 def test_masked_pixels_get_no_depth() -> None:
