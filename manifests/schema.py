@@ -71,8 +71,8 @@ def register_schema(stage: str, fields: Iterable[pa.Field], version: int = SCHEM
     """Declare (or re-declare identically) the schema of ``stage`` at ``version``; returns it."""
     schema = stage_schema(stage, fields, version)
     old = _REGISTRY.get(stage)
-    if old is not None and not old.equals(schema):
-        raise SchemaError(f"stage {stage!r} already has a different schema")
+    if old is not None and not old.equals(schema, check_metadata=True):
+        raise SchemaError(f"stage {stage!r} already has a different schema (columns or version)")
     _REGISTRY[stage] = schema
     return schema
 

@@ -50,6 +50,10 @@ def test_redeclaring_a_different_schema_is_an_error():
         register_schema("toy", [pa.field("value", pa.int64())])
     with pytest.raises(SchemaError):
         register_schema("toy2", [pa.field("status", pa.string())])
+    fields = [pa.field("value", pa.float64()), pa.field("label", pa.string())]
+    with pytest.raises(SchemaError, match="version"):  # the same columns at another schema version
+        register_schema("toy", fields, version=SCHEMA_VERSION + 1)
+    assert register_schema("toy", fields) == SCHEMA
 
 
 def test_write_rejects_unknown_columns_wrong_types_and_bad_status(tmp_path):
