@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -105,7 +106,7 @@ def suite(args: argparse.Namespace) -> None:
 
     sample = args.work / "sample"
     if not (sample / "videos.txt").is_file():
-        subprocess.run(["annotate", "synth", str(sample), "--suite"], check=True)
+        subprocess.run([sys.executable, "-m", "annotate.cli", "synth", str(sample), "--suite"], check=True)
     sources = [Path(line) for line in (sample / "videos.txt").read_text().split() if line]
     sources = [s if s.is_absolute() else sample / s for s in sources]
     stages = "ingest,prefilter,masks,matches,sfm"
