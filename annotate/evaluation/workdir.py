@@ -40,32 +40,39 @@ class ClipOutcome:
     universe: list[str | int] | None  # ingest's sampled source keys
 
 
-def _stage_order(workdir: Path) -> list[str]:
+def stage_order(workdir: str | Path) -> list[str]:
+    """The stages with manifests in ``workdir``, in DAG order (unknown ones last)."""
     load_builtin_stages()
-    known = list(registered())
-    present = stages_in(workdir)
-    return [s for s in known if s in present] + [s for s in present if s not in known]
+    present = stages_in(Path(workdir))
+    known = [s for s in registered() if s in present]
+    return known + [s for s in present if s not in known]
+
+
+def stop_point(rows: dict[str, dict[str, Any]], order: list[str], first: str) -> tuple[str, bool, str | None]:
+    """Where a clip got to from its rows by stage: (the last stage with a row, or the first not-ok one;
+    accepted so far; the rejection reason or failure text)."""
+    stage = first
+    for s in order:
+        row = rows.get(s)
+        if row is None:
+            continue
+        stage = s
+        if row["status"] != "ok":
+            reason = row["reason"] if row["status"] == "rejected" else f"{row['error_type']}: {row['error']}"
+            return stage, False, reason
+    return stage, True, None
 
 
 def clip_outcomes(workdir: str | Path) -> list[ClipOutcome]:
     """One outcome per clip that has an ingest row, in source order."""
     workdir = Path(workdir)
-    order = _stage_order(workdir)
+    order = stage_order(workdir)
     if "ingest" not in order:
         return []
     rows = {s: {r["clip_id"]: r for r in current_rows(workdir, s).to_pylist()} for s in order}
     out = []
     for clip_id, ingest in sorted(rows["ingest"].items(), key=lambda kv: kv[1]["source"]):
-        stage, accepted, reason = "ingest", True, None
-        for s in order:
-            row = rows[s].get(clip_id)
-            if row is None:
-                continue
-            stage = s
-            if row["status"] != "ok":
-                accepted = False
-                reason = row["reason"] if row["status"] == "rejected" else f"{row['error_type']}: {row['error']}"
-                break
+        stage, accepted, reason = stop_point({s: rows[s].get(clip_id) for s in order}, order, "ingest")
         prediction = None
         export = rows.get("export", {}).get(clip_id)
         if export and export["status"] == "ok" and export["export_path"] and Path(export["export_path"]).is_dir():

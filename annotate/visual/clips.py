@@ -20,14 +20,13 @@ from typing import Any
 import cv2
 import numpy as np
 
-from annotate.evaluation.workdir import PREDICTION_STAGES, ClipOutcome, clip_outcomes
-from manifests.inspect import current_rows, stages_in
+from annotate.evaluation.workdir import PREDICTION_STAGES, ClipOutcome, clip_outcomes, stage_order, stop_point
+from manifests.inspect import current_rows
 from stages.common.layout import LayoutError, Scene, is_scene_dir, read_scene
 from stages.export.colmap_export import find_model_dir
 from stages.export.fused import FUSED_FILE, fuse_scene, read_fused
 from stages.export.layout_export import base_scene_name
 from stages.export.stage import Config as ExportConfig
-from stages.registry import load_builtin_stages, registered
 
 log = logging.getLogger(__name__)
 
@@ -148,28 +147,11 @@ def select_clips(outcomes: list[ClipOutcome], wanted: list[str] | None) -> list[
     return out
 
 
-def stage_order(workdir: str | Path) -> list[str]:
-    """The stages with manifests in ``workdir``, in DAG order (unknown ones last)."""
-    load_builtin_stages()
-    present = stages_in(Path(workdir))
-    known = [s for s in registered() if s in present]
-    return known + [s for s in present if s not in known]
-
-
 def _outcome_without_ingest(
     workdir: Path, clip_id: str, rows: dict[str, dict[str, Any]], order: list[str]
 ) -> ClipOutcome:
     """Where a clip that has rows but no ingest row got to (a workdir assembled by hand or by a test)."""
-    stage, accepted, reason = order[0], True, None
-    for s in order:
-        row = rows.get(s)
-        if row is None:
-            continue
-        stage = s
-        if row["status"] != "ok":
-            accepted = False
-            reason = row["reason"] if row["status"] == "rejected" else f"{row['error_type']}: {row['error']}"
-            break
+    stage, accepted, reason = stop_point(rows, order, order[0])
     prediction = None
     export = rows.get("export")
     if export and export["status"] == "ok" and export.get("export_path") and Path(export["export_path"]).is_dir():
