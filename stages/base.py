@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 import hashlib
 import json
 import re
@@ -31,6 +32,7 @@ __all__ = [
     "REASON_CODE",
     "ClipInput",
     "ConfigError",
+    "ConfigGroup",
     "Resources",
     "Stage",
     "StageConfig",
@@ -39,6 +41,7 @@ __all__ = [
     "StageResult",
     "Status",
     "failure_code",
+    "flat",
 ]
 
 
@@ -127,29 +130,91 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 
 
 @dataclass(frozen=True)
+class ConfigGroup:
+    """Base of a group of settings inside a stage config: a field of a :class:`StageConfig` whose type is a
+    ``ConfigGroup`` subclass, frozen and typed like the config. Each of its settings has a flat name, unique in
+    the stage: the field's own, or the one :func:`flat` gives it."""
+
+
+def flat(name: str, default: Any) -> Any:
+    """A :class:`ConfigGroup` field with ``default`` whose flat name is ``name`` rather than the field's."""
+    return field(default=default, metadata={"flat": name})
+
+
+@dataclass(frozen=True)
 class StageConfig:
     """Base of all stage configs: frozen and typed. Subclasses declare documented fields with defaults.
 
-    Only scalars, optional scalars, literals and tuples are allowed, so that a config is plain data:
-    it round-trips through TOML / JSON and hashes canonically.
+    Only scalars, optional scalars, literals, tuples and groups of them (:class:`ConfigGroup`) are allowed,
+    so that a config is plain data: it round-trips through TOML / JSON and hashes canonically. Settings go
+    by their flat names (``--set stage.key=value``, a TOML ``[stage]`` table, :meth:`to_dict` and so the
+    config hash); a group's settings also by ``group.field`` and as a ``[stage.group]`` table.
     """
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str = "") -> Self:
         where = where or cls.__qualname__
-        hints = typing.get_type_hints(cls)
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
+        settings = _settings(cls)
+        nested = {f"{group}.{name}": flat_name for flat_name, (group, name, _) in settings.items() if group}
+        keys: dict[str, tuple[str, Any]] = {}  # flat name -> (the key it was given as, value)
+        unknown = []
+        for key, value in data.items():
+            if isinstance(value, Mapping) and any(k.startswith(f"{key}.") for k in nested):  # a [stage.group] table
+                items = [(f"{key}.{k}", v) for k, v in value.items()]
+            else:
+                items = [(key, value)]
+            for name, v in items:
+                flat_name = nested.get(name, name)
+                if flat_name not in settings:
+                    unknown.append(name)
+                elif flat_name in keys:
+                    raise ConfigError(f"{where}: {flat_name!r} is set twice (as {keys[flat_name][0]!r} and {name!r})")
+                else:
+                    keys[flat_name] = (name, v)
         if unknown:
-            raise ConfigError(f"{where}: unknown keys {unknown}; known keys are {sorted(names)}")
-        kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
-        return cls(**kwargs)
+            raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; known keys are {sorted(settings)}")
+        top: dict[str, Any] = {}
+        groups: dict[str, dict[str, Any]] = {}
+        for flat_name, (name, value) in keys.items():
+            group, field_name, tp = settings[flat_name]
+            coerced = _coerce(value, tp, f"{where}.{name}")
+            (top if group is None else groups.setdefault(group, {}))[field_name] = coerced
+        hints = typing.get_type_hints(cls)
+        return cls(**top, **{group: hints[group](**values) for group, values in groups.items()})
 
     def replace(self, **changes: Any) -> Self:
+        """A copy with ``changes``, given by flat name."""
         return type(self).from_dict({**self.to_dict(), **changes})
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        """Every setting by its flat name."""
+        out = {}
+        for flat_name, (group, name, _) in _settings(type(self)).items():
+            value = getattr(self if group is None else getattr(self, group), name)
+            out[flat_name] = _plain(value)
+        return out
+
+
+@functools.cache
+def _settings(cls: type[StageConfig]) -> dict[str, tuple[str | None, str, Any]]:
+    """A config class's settings: flat name -> (its group's field name or None, field name, annotated type)."""
+    out: dict[str, tuple[str | None, str, Any]] = {}
+
+    def add(flat_name: str, setting: tuple[str | None, str, Any]) -> None:
+        if flat_name in out:
+            raise TypeError(f"{cls.__qualname__}: two settings have the flat name {flat_name!r}")
+        out[flat_name] = setting
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if isinstance(tp, type) and issubclass(tp, ConfigGroup):
+            group_hints = typing.get_type_hints(tp)
+            for g in dataclasses.fields(tp):
+                add(g.metadata.get("flat", g.name), (f.name, g.name, group_hints[g.name]))
+        else:
+            add(f.name, (None, f.name, tp))
+    return out
 
 
 def _plain(value: Any) -> Any:
