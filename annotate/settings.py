@@ -111,11 +111,13 @@ with `make docs`. -->
 
 Each stage reads its settings from the table named after it in a TOML file, `annotate run --config FILE`;
 `--set STAGE.KEY=VALUE` overrides one setting (values are parsed as TOML, else taken as strings; `none`
-unsets an optional one). An unknown key, or a value of the wrong type, is an error. `annotate config show
-[STAGE]` lists the settings with the values a `--config` / `--set` would give; `annotate config show --toml`
-prints them as a complete `--config` file. A stage's settings, its version and the settings of the stages it
-uses make the hash in its artifact folders' names (`clips/<clip>/<stage>-<hash>/`, see `settings.json` in
-[outputs](outputs.md)): changing a setting reruns that stage and everything downstream of it.
+unsets an optional one). An unknown key, or a value of the wrong type, is an error. A setting listed with a
+second name, `group.field`, is one of a group of settings: that name, or a `[STAGE.group]` table, sets it too.
+`annotate config show [STAGE]` lists the settings with the values a `--config` / `--set` would give;
+`annotate config show --toml` prints them as a complete `--config` file. A stage's settings, its version and
+the settings of the stages it uses make the hash in its artifact folders' names (`clips/<clip>/<stage>-<hash>/`,
+see `settings.json` in [outputs](outputs.md)): changing a setting reruns that stage and everything downstream
+of it.
 
 A rejected or failed row carries a stable `reason_code`, `<stage>.<what>`. The rejection codes of each stage
 are listed under its settings. A failed row's code names the error: `<stage>.<code>` of the error class
@@ -140,7 +142,8 @@ def render_markdown(pipeline: Mapping[str, Stage]) -> str:
         out.append("|---|---|---|---|")
         docs: list[FieldDoc] = field_docs(cls.Config)
         for f in docs:
-            out.append(f"| `{f.name}` | `{_cell(f.type)}` | `{_cell(value_text(f.default))}` | {_cell(f.doc)} |")
+            name = f"`{f.name}` (`{f.group_name}`)" if f.group_name else f"`{f.name}`"
+            out.append(f"| {name} | `{_cell(f.type)}` | `{_cell(value_text(f.default))}` | {_cell(f.doc)} |")
         out.append("")
         if cls.reason_codes:
             out.append("| rejection code | when |")

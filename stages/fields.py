@@ -3,7 +3,8 @@
 A field's doc is where the config declares it: ``#:`` comments on the field's own lines, ``#:`` lines
 right after them (a continuation), ``#:`` lines right before a field that has none of its own (Sphinx's
 convention), or a string literal right after the field. A field whose type is itself a
-:class:`~stages.base.StageConfig` is listed field by field under ``<field>.<name>``.
+:class:`~stages.base.StageConfig` is listed field by field under ``<field>.<name>``; one whose type is a
+:class:`~stages.base.ConfigGroup`, setting by setting under their flat names.
 """
 
 from __future__ import annotations
@@ -20,18 +21,20 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from stages.base import StageConfig
+from stages.base import ConfigGroup, StageConfig
 
 
 @dataclass(frozen=True)
 class FieldDoc:
     """One setting: its dotted ``name`` within the stage, its type as written for people, its default
-    (plain data: tuples as lists) and its doc (one line, empty when the config has none)."""
+    (plain data: tuples as lists) and its doc (one line, empty when the config has none). A group's
+    setting goes by its flat name, and ``group_name`` is ``<group>.<field>`` ("" for any other)."""
 
     name: str
     type: str
     default: Any
     doc: str
+    group_name: str = ""
 
 
 def type_name(tp: Any) -> str:
@@ -47,8 +50,9 @@ def type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def field_docs(config_cls: type[StageConfig], prefix: str = "") -> list[FieldDoc]:
-    """Every setting of ``config_cls`` in declaration order."""
+def field_docs(config_cls: type[StageConfig] | type[ConfigGroup], prefix: str = "", group: str = "") -> list[FieldDoc]:
+    """Every setting of ``config_cls`` in declaration order (``group``: the field holding ``config_cls``, a
+    :class:`~stages.base.ConfigGroup`)."""
     hints = typing.get_type_hints(config_cls)
     docs = _docs_in_source(config_cls)
     out: list[FieldDoc] = []
@@ -57,9 +61,13 @@ def field_docs(config_cls: type[StageConfig], prefix: str = "") -> list[FieldDoc
         if isinstance(tp, type) and issubclass(tp, StageConfig):
             out.extend(field_docs(tp, f"{prefix}{f.name}."))
             continue
+        if isinstance(tp, type) and issubclass(tp, ConfigGroup):
+            out.extend(field_docs(tp, prefix, f"{prefix}{f.name}"))
+            continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         plain = list(default) if isinstance(default, tuple) else default
-        out.append(FieldDoc(f"{prefix}{f.name}", type_name(tp), plain, docs.get(f.name, "")))
+        name = f"{prefix}{f.metadata.get('flat', f.name)}"
+        out.append(FieldDoc(name, type_name(tp), plain, docs.get(f.name, ""), f"{group}.{f.name}" if group else ""))
     return out
 
 
@@ -69,10 +77,12 @@ def _join(parts: list[str]) -> str:
 
 @functools.cache
 def _docs_in_source(config_cls: type) -> dict[str, str]:
-    """Field name -> doc, from the class body and those of its StageConfig bases (a subclass's own win)."""
+    """Field name -> doc, from the class body and those of its StageConfig (or ConfigGroup) bases (a
+    subclass's own win)."""
     docs: dict[str, str] = {}
+    bases = (StageConfig, ConfigGroup)
     for cls in reversed(config_cls.__mro__):
-        if cls is object or not (isinstance(cls, type) and issubclass(cls, StageConfig)) or cls is StageConfig:
+        if cls is object or not (isinstance(cls, type) and issubclass(cls, bases)) or cls in bases:
             continue
         docs.update(_class_docs(cls))
     return docs

@@ -19,163 +19,29 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import pycolmap
 
 from manifests.schemas.sfm import SFM
-from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageResult
+from stages.base import ClipInput, Resources, Stage, StageContext, StageResult
 from stages.common.colmap_logs import colmap_log
 from stages.common.movers import has_movers
 from stages.matches.io import MatchesData, read_matches
 from stages.registry import register
 from stages.sfm import checks as chk
+from stages.sfm.config import Config
 from stages.sfm.database import build_database, make_camera, max_pair_inliers
 from stages.sfm.export import export_scene
-from stages.sfm.init import Initialisation, InitialiserError, InitialiserSettings, InitNoise, make_initialiser
-from stages.sfm.keyframes import KeyframeParams, register_remaining, select_keyframes
+from stages.sfm.init import Initialisation, Initialiser, InitialiserError, make_initialiser
+from stages.sfm.keyframes import register_remaining, select_keyframes
 from stages.sfm.mapper import MapperParams, MapperRun, check_calibration_kept, incremental_options, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
 from stages.sfm.two_view import two_view_initialisation
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Config(StageConfig):
-    """Mapping, initialisation and the paper's heuristic checks."""
-
-    mapper: Literal["incremental", "global"] = "incremental"  #: pycolmap mapper
-    fallback_mapper: Literal["none", "incremental", "global"] = "global"  #: tried when the first registers too few
-    #: camera model of estimated intrinsics (given intrinsics are PINHOLE)
-    camera_model: Literal["SIMPLE_RADIAL", "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE"] = "SIMPLE_RADIAL"
-    focal_prior_factor: float = 1.2  #: initial focal length = factor * longer image side (no prior)
-    #: auto: one shared camera when all frames have one size (a video), else one per frame
-    cameras: Literal["auto", "shared", "per-frame"] = "auto"
-    refine_principal_point: bool = False  #: principal point stays at the image centre unless true
-    #: auto: the initialiser when essential RANSAC, the mappers or the focal length fail (docs/initialiser.md);
-    #: always: for every clip; essential: never
-    init: Literal["auto", "essential", "always"] = "auto"
-    initialiser: Literal["none", "reference", "vggt"] = "none"  #: initialiser backend (stages.sfm.init)
-    initialiser_weights: str | None = None  #: vggt: VGGT-1B model.pt, a VGGT-Ω checkpoint or a train run
-    initialiser_device: str = "cpu"  #: vggt: torch device (cpu, cuda, cuda:N, auto)
-    initialiser_max_frames: int = 24  #: vggt: frames per forward pass; the rest register against the model
-    initialiser_pixel_area: int = 518 * 392  #: vggt: a VGGT-Ω's input pixels per frame (VGGT takes width 518)
-    initialiser_focal_bound: float = 0.0  #: unobservable focal: share BA may move the initialiser's (0: held)
-    #: check: largest change of a frame pair's relative rotation from the initialiser's cameras to the refined
-    #: model, degrees; more means the initialiser was wrong
-    max_initialiser_rotation_deg: float = 5.0
-    #: reference initialiser: focal %, rotation degrees and translation-direction degrees of noise on its
-    #: cameras, a stand-in for a network's errors
-    reference_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    reference_root: str | None = None  #: unified-layout scene root for the reference initialiser / intrinsics
-    #: auto: the input's calibration (ingest) when it comes with one, else estimated; estimate: always
-    #: estimated; reference: known intrinsics from reference_root
-    intrinsics: Literal["auto", "estimate", "reference"] = "auto"
-    refine: bool = True  #: bundle-adjust initialiser poses (false keeps them, e.g. GT poses)
-    init_min_inliers: int = 30  #: fewer inliers in the best verified pair: use the initialiser (init = auto)
-    min_pair_inliers: int = 15  #: a verified pair with fewer matches does not reach the mapper
-    #: two-view geometries: the matches stage's, or COLMAP's geometric verification run again
-    #: (stages.sfm.database)
-    two_view: Literal["matches", "colmap"] = "matches"
-    init_min_tri_angle: float = 8.0  #: incremental mapper: initial-pair triangulation angle, degrees
-    init_max_forward_motion: float = 1.0  #: incremental mapper: initial pair's largest forward share of baseline
-    global_ba_growth: float = 1.4  #: incremental mapper: model growth (frames, points) between global BAs
-    ba_skip_redundant_points: bool = True  #: incremental mapper: global BAs skip redundant 3D points
-    #: incremental mapper on a video: map keyframes, then register the frames between them
-    #: (stages.sfm.keyframes)
-    keyframes: bool = True
-    keyframe_min_frames: int = 10  #: keyframes: shorter clips are mapped whole
-    keyframe_max_gap: int = 4  #: keyframes: most frames from one keyframe to the next
-    keyframe_min_covisibility: float = 0.6  #: keyframes: share of a keyframe's tracks the next one still sees
-    keyframe_min_matches: int = 100  #: keyframes: verified matches two consecutive keyframes share directly
-    #: keyframes: when a larger share of the frames qualifies, the clip is mapped whole (the saving is small)
-    keyframe_max_share: float = 0.9
-    num_threads: int = 2  #: COLMAP threads (and the task's cpus; 1 gives bit-reproducible models)
-    seed: int = 0  #: RANSAC / mapper seed
-    refine_rounds: int = 2  #: robust final refinement rounds (0 = off): drop outlying observations, Cauchy BA
-    refine_filter_factor: float = 6.0  #: refinement: drop observations beyond this many median errors
-    refine_loss_factor: float = 3.0  #: refinement: Cauchy loss scale, in median errors
-    refine_min_filter_px: float = 0.5  #: refinement: never drop observations within this many pixels
-    min_registered_ratio: float = 0.995  #: check: registered / frames, the paper's bar for a complete clip
-    min_fov_deg: float = 30.0  #: check: FoV along the longer side, degrees; the paper's plausible range
-    max_fov_deg: float = 120.0  #: check: upper end of that range, degrees
-    max_distortion_ratio: float = 0.1  #: check: corner radial displacement / corner radius; the paper's bar
-    #: check (before mapping): median H/F inlier ratio of the verified pairs; ~1 is pure rotation, no depth
-    max_homography_ratio: float = 0.95
-    min_median_parallax_deg: float = 1.0  #: check: median widest triangulation angle, degrees; less gives no depth
-    max_reprojection_error: float = 2.0  #: check: mean reprojection error, pixels; a model that misfits its data
-    #: check: share of witness pairs whose matches the model explains; a wrong model disagrees with its pairs
-    min_pair_consistency: float = 0.8
-    pair_max_h_ratio: float = 0.85  #: pair consistency: pairs with a higher H/F inlier ratio are no witnesses
-    #: pair consistency: a pair agrees when the model's relative pose explains this share of the matches its
-    #: own essential matrix explains
-    pair_min_explained_share: float = 0.85
-    movers_min_masked: float = 0.005  #: a clip has movers when the masks stage masked this share of its pixels
-    #: check (estimated focal): error rise when the focal length is 25 % off; ~1 means it is not determined
-    min_focal_sensitivity: float = 1.1
-    cross_check_below: float = 0.95  #: pair consistency under which (or with movers) the other mapper cross-checks
-    #: check: share of frame pairs whose poses agree (5 deg) across the mappers; they fail in different ways
-    min_mapper_agreement: float = 0.9
-    #: check: share of the model's frames the cross-checking mapper registered too (a frame it lacks is
-    #: unconfirmed); 0 = off, because full coverage also rejects right sparse models whose witness
-    #: registers part of the clip (docs/benchmarks.md)
-    min_witness_coverage: float = 0.0
-    #: check: largest predicted RMS rotation error of a frame (BA covariance, stages.sfm.uncertainty),
-    #: degrees; a larger one is a pose the data barely hold
-    max_rotation_uncertainty_deg: float = 1.0
-    #: check: largest predicted RMS translation-direction error of a frame, degrees; as above
-    max_direction_uncertainty_deg: float = 1.0
-    #: check: largest predicted RMS error of an estimated focal length (BA covariance), percent; a focal
-    #: length off by e stretches depth by about e, and 3 % is the depth error budget of the dense stages
-    #: (AbsRel <= 0.03)
-    max_focal_uncertainty_pct: float = 3.0
-    cross_check_retries: int = 1  #: reruns (other seeds) of a cross-checking mapper whose model fails a check
-    write_scene: bool = True  #: export the unified-layout scene of the registered frames
-
-    def __post_init__(self) -> None:
-        if self.num_threads < 1:
-            raise ConfigError("sfm.num_threads must be >= 1 (it is also the task's cpus request)")
-        if self.intrinsics == "reference" and not self.reference_root:
-            raise ConfigError("sfm.intrinsics = 'reference' needs sfm.reference_root")
-        if self.init == "always" and self.initialiser == "none":
-            raise ConfigError("sfm.init = 'always' needs sfm.initialiser")
-        if self.initialiser == "vggt" and not self.initialiser_weights:
-            raise ConfigError("sfm.initialiser = 'vggt' needs sfm.initialiser_weights (a local weights file)")
-        if self.initialiser_max_frames < 2:
-            raise ConfigError("sfm.initialiser_max_frames must be >= 2")
-
-    def initialiser_settings(self) -> InitialiserSettings:
-        return InitialiserSettings(
-            self.initialiser,
-            self.reference_root,
-            InitNoise(*self.reference_noise, seed=self.seed),
-            self.initialiser_weights,
-            self.initialiser_device,
-            self.initialiser_max_frames,
-            self.initialiser_pixel_area,
-        )
-
-    def thresholds(self) -> chk.Thresholds:
-        return chk.Thresholds(
-            min_registered_ratio=self.min_registered_ratio,
-            min_fov_deg=self.min_fov_deg,
-            max_fov_deg=self.max_fov_deg,
-            max_distortion_ratio=self.max_distortion_ratio,
-            max_homography_ratio=self.max_homography_ratio,
-            min_median_parallax_deg=self.min_median_parallax_deg,
-            max_reprojection_error=self.max_reprojection_error,
-            min_pair_consistency=self.min_pair_consistency,
-            min_focal_sensitivity=self.min_focal_sensitivity,
-            min_mapper_agreement=self.min_mapper_agreement,
-            max_rotation_uncertainty_deg=self.max_rotation_uncertainty_deg,
-            max_direction_uncertainty_deg=self.max_direction_uncertainty_deg,
-            min_witness_coverage=self.min_witness_coverage,
-            max_focal_uncertainty_pct=self.max_focal_uncertainty_pct,
-            max_initialiser_rotation_deg=self.max_initialiser_rotation_deg,
-        )
 
 
 #: Checks whose failure may be the mapper's fault (another mapper gets a try); the others describe the clip.
@@ -296,6 +162,43 @@ class _Attempt:
         )
 
 
+@dataclass(frozen=True)
+class _Clip:
+    """One clip as the mapping steps see it. ``frames``: ingest's frames.json entries; ``out``: the artifact
+    directory; ``cameras``: one shared (a list of one) or one per frame (``per_frame``), at ``frame_sizes``
+    (width, height) in the matches' frame order; ``focal_estimated``: no intrinsics are known
+    (``intrinsics_source``: "input", "reference" or "estimated"); ``given_init``: the reference's cameras
+    where they serve as the initialiser's; ``db``: the COLMAP database, whose image ids are ``image_ids``;
+    ``best_inliers``: inliers of its best verified pair; ``keyframes``: frame names the incremental mapper
+    maps first (None: every frame); ``movers``: the masks stage saw movers; ``h_ratio``: the median H/F
+    inlier ratio of the verified pairs."""
+
+    clip: ClipInput
+    data: MatchesData
+    frames: list[dict[str, Any]]
+    frames_dir: Path
+    out: Path
+    frame_sizes: list[tuple[int, int]]
+    per_frame: bool
+    cameras: list[pycolmap.Camera]
+    focal_estimated: bool
+    intrinsics_source: str
+    given_init: Initialisation | None
+    db: Path
+    log_path: Path
+    image_ids: list[int]
+    best_inliers: int
+    params: MapperParams
+    keyframes: list[str] | None
+    movers: bool
+    h_ratio: float
+
+    @property
+    def n(self) -> int:
+        """Frames of the clip."""
+        return len(self.data.frames)
+
+
 @register
 class SfmStage(Stage):
     name = "sfm"
@@ -325,13 +228,45 @@ class SfmStage(Stage):
         return self if threads == self.config.num_threads else self._with_config(num_threads=threads)
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        """The steps: the clip's cameras and the checks no model can pass; intrinsics, database and mapper
+        options; the essential-matrix model (mapper, fallback, cross-check) unless the initialiser is
+        triggered first; the initialiser's model when it is triggered, before mapping or by how the
+        essential-matrix model failed; the row and artifacts of the model kept."""
         cfg = self.config
         pycolmap.set_random_seed(cfg.seed)  # geometric verification and RANSAC: same input, same model
-        out = ctx.artifact_dir
         data = read_matches(ctx.upstream_dir("matches"))
         ingest_dir = ctx.upstream_dir("ingest")
         frames = json.loads((ingest_dir / "frames.json").read_text())
-        n = len(data.frames)
+        frame_sizes, input_k, per_frame = self._camera_layout(data, frames)
+        h_ratio = chk.homography_ratio(data.two_view)
+        rejection = self._rejected_before_mapping(len(data.frames), frame_sizes, per_frame, h_ratio)
+        if rejection is not None:
+            return rejection
+        initialiser = make_initialiser(cfg.initialiser_settings())
+        job = self._set_up(clip, data, frames, ingest_dir, frame_sizes, input_k, per_frame, h_ratio, upstream, ctx)
+        t = time.perf_counter()
+        init_reason = self._trigger_before_mapping(job)
+        best: _Attempt | None = None
+        if init_reason is None:
+            best = self._essential(job)
+            init_reason = self._trigger_after_mapping(best, job.focal_estimated)
+        focal_source = "estimated" if job.focal_estimated else job.intrinsics_source
+        if init_reason is not None:
+            assert initialiser is not None
+            seeded = self._initialise(job, initialiser, init_reason, best)
+            if seeded is None:  # the initialiser has no cameras for the clip: it keeps its own verdict
+                init_reason = None
+            else:
+                best, focal_source = seeded
+        assert best is not None
+        return self._record(job, best, init_reason, focal_source, time.perf_counter() - t)
+
+    def _camera_layout(
+        self, data: MatchesData, frames: list[dict[str, Any]]
+    ) -> tuple[list[tuple[int, int]], list[np.ndarray] | None, bool]:
+        """Per frame (matches' order) its (width, height); the input's (3, 3) K per frame (ingest), or None
+        unless every frame has one; and whether the clip gets one camera per frame."""
+        cfg = self.config
         by_name = {f["name"]: f for f in frames}
         entries = [by_name.get(name, {}) for name in data.frames]  # ingest's entries, in the matches' order
         frame_sizes = [(e.get("width", data.width), e.get("height", data.height)) for e in entries]
@@ -344,6 +279,14 @@ class SfmStage(Stage):
             cfg.intrinsics == "auto" and input_k is not None and float(np.ptp(np.stack(input_k), axis=0).max()) > 1e-6
         )
         per_frame = cfg.cameras == "per-frame" or (cfg.cameras == "auto" and (len(sizes) > 1 or k_differ))
+        return frame_sizes, input_k, per_frame
+
+    def _rejected_before_mapping(
+        self, n: int, frame_sizes: list[tuple[int, int]], per_frame: bool, h_ratio: float
+    ) -> StageResult | None:
+        """The rejection of a clip that no model can pass (frames of several sizes for one shared camera, or
+        verified pairs that are pure rotation by their median H/F inlier ratio ``h_ratio``); None otherwise."""
+        sizes = sorted(set(frame_sizes))
         if len(sizes) > 1 and not per_frame:  # sfm.cameras = "shared": one camera cannot fit frames of two sizes
             return StageResult.rejected(
                 f"check uniform_size failed: the frames have {len(sizes)} sizes ({sizes[:3]}...); "
@@ -354,8 +297,7 @@ class SfmStage(Stage):
                 failed_check="uniform_size",
                 failed_value=float(len(sizes)),
             )
-        h_ratio = chk.homography_ratio(data.two_view)
-        if h_ratio > cfg.max_homography_ratio:
+        if h_ratio > self.config.checks.max_homography_ratio:
             return StageResult.rejected(
                 f"check homography_ratio failed: {h_ratio:.4g}",
                 n_frames=n,
@@ -366,179 +308,280 @@ class SfmStage(Stage):
                 homography_ratio=h_ratio,
                 checks=json.dumps({"homography_ratio": h_ratio}),
             )
-        initialiser = make_initialiser(cfg.initialiser_settings())
-        init: Initialisation | None = None
-        known_k, source = None, "estimated"
+        return None
+
+    def _known_intrinsics(
+        self, clip: ClipInput, frames: list[dict[str, Any]], ingest_dir: Path, input_k: list[np.ndarray] | None
+    ) -> tuple[list[np.ndarray | None] | None, str, Initialisation | None]:
+        """The clip's known intrinsics: per frame a (3, 3) K or None where unknown (None: every frame's are
+        estimated); their source ("reference", "input" or "estimated"); and the reference's cameras where
+        they also serve as the initialiser's (the reference initialiser without noise)."""
+        cfg = self.config
         if cfg.intrinsics == "reference":  # known intrinsics from the reference scene, whatever the initialiser
             reference = make_initialiser(replace(cfg.initialiser_settings(), backend="reference", noise=None))
             assert reference is not None
             given_k = reference.initialise(clip.source, frames, ingest_dir / "frames")
-            known_k, source = (
-                [k if ok else None for k, ok in zip(given_k.intrinsics, given_k.known, strict=True)],
-                "reference",
-            )
-            init = given_k if cfg.initialiser == "reference" and cfg.reference_noise == (0.0, 0.0, 0.0) else None
-        elif cfg.intrinsics == "auto" and input_k is not None:
-            known_k, source = input_k, "input"
+            known_k = [k if ok else None for k, ok in zip(given_k.intrinsics, given_k.known, strict=True)]
+            noiseless = cfg.initialiser.reference_noise == (0.0, 0.0, 0.0)
+            return known_k, "reference", given_k if cfg.initialiser.backend == "reference" and noiseless else None
+        if cfg.intrinsics == "auto" and input_k is not None:
+            return input_k, "input", None
+        return None, "estimated", None
+
+    def _set_up(
+        self,
+        clip: ClipInput,
+        data: MatchesData,
+        frames: list[dict[str, Any]],
+        ingest_dir: Path,
+        frame_sizes: list[tuple[int, int]],
+        input_k: list[np.ndarray] | None,
+        per_frame: bool,
+        h_ratio: float,
+        upstream: Mapping[str, Mapping[str, Any]],
+        ctx: StageContext,
+    ) -> _Clip:
+        """The clip's intrinsics and cameras, the COLMAP database of its verified pairs, the mapper's options
+        and the keyframes: what every later step works from."""
+        cfg = self.config
+        known_k, source, given_init = self._known_intrinsics(clip, frames, ingest_dir, input_k)
         focal_estimated = known_k is None
         cameras = clip_cameras(frame_sizes, per_frame, known_k, cfg)
-        db = out / "database.db"
-        log_path = out / "colmap.log"
+        db = ctx.artifact_dir / "database.db"
+        log_path = ctx.artifact_dir / "colmap.log"
         image_ids = build_database(
-            db, data, cameras if per_frame else cameras[0], cfg.min_pair_inliers, log_path, cfg.two_view
+            db, data, cameras if per_frame else cameras[0], cfg.mapper.min_pair_inliers, log_path, cfg.mapper.two_view
         )
         best_inliers = max_pair_inliers(db)
         params = MapperParams(
-            cfg.mapper,
+            cfg.mapper.kind,
             focal_estimated,
-            cfg.refine_principal_point,
+            cfg.refine.principal_point,
             cfg.num_threads,
             cfg.seed,
-            cfg.init_min_tri_angle,
-            init_max_forward_motion=cfg.init_max_forward_motion,
-            global_ba_growth=cfg.global_ba_growth,
-            ba_skip_redundant_points=cfg.ba_skip_redundant_points,
+            cfg.mapper.init_min_tri_angle,
+            init_max_forward_motion=cfg.mapper.init_max_forward_motion,
+            global_ba_growth=cfg.mapper.global_ba_growth,
+            ba_skip_redundant_points=cfg.mapper.ba_skip_redundant_points,
         )
-        keyframes = self._keyframes(data)
-        t = time.perf_counter()
-        init_reason = None
-        if cfg.initialiser != "none" and cfg.init == "always":
-            init_reason = "always"
-        elif cfg.initialiser != "none" and cfg.init == "auto" and best_inliers < cfg.init_min_inliers:
-            init_reason = "few_inliers"  # the paper's trigger: essential-matrix RANSAC finds too few inliers
-        use_ff = init_reason is not None
-        frames_dir = ingest_dir / "frames"
-        # Movers the masks missed can bend the camera path while every other check passes (the lossless
-        # dynamic-people render: AUC@3 39.5, rotations right, translation directions 5-45 deg off): with
-        # movers about, the other mapper always cross-checks.
-        movers = has_movers(upstream, cfg.movers_min_masked)
+        return _Clip(
+            clip=clip,
+            data=data,
+            frames=frames,
+            frames_dir=ingest_dir / "frames",
+            out=ctx.artifact_dir,
+            frame_sizes=frame_sizes,
+            per_frame=per_frame,
+            cameras=cameras,
+            focal_estimated=focal_estimated,
+            intrinsics_source=source,
+            given_init=given_init,
+            db=db,
+            log_path=log_path,
+            image_ids=image_ids,
+            best_inliers=best_inliers,
+            params=params,
+            keyframes=self._keyframes(data),
+            movers=has_movers(upstream, cfg.cross_check.movers_min_masked),
+            h_ratio=h_ratio,
+        )
 
-        def attempt(mapper: str, run: MapperRun, init: str = "essential") -> _Attempt:
-            out = self._attempt(
-                mapper,
-                run.models,
-                n,
-                image_ids,
-                data,
-                focal_estimated,
-                log_path,
-                init,
-                None if focal_estimated else cameras,
-            )
-            out.n_keyframes = run.n_keyframes
-            return out
+    def _trigger_before_mapping(self, job: _Clip) -> str | None:
+        """Why the initialiser maps the clip with no essential-matrix model tried: ``always`` (``sfm.init``),
+        or ``few_inliers``, the paper's trigger: essential-matrix RANSAC finds too few inliers; None: it
+        does not."""
+        init = self.config.initialiser
+        if init.backend != "none" and init.mode == "always":
+            return "always"
+        if init.backend != "none" and init.mode == "auto" and job.best_inliers < init.min_inliers:
+            return "few_inliers"
+        return None
 
-        best: _Attempt | None = None
-        if not use_ff and n == 2:
-            # COLMAP's mappers keep no two-frame model (stages.sfm.two_view); there is no second mapper to
-            # cross-check with either, so the checks (pair consistency, focal sensitivity) decide alone
-            try:
-                pair = two_view_initialisation(data, cameras, cfg.min_pair_inliers, seed=cfg.seed)
-            except InitialiserError as exc:
-                log.info("%s: two-view: %s", clip.clip_id, exc)
-                best = _Attempt("two-view", "essential", None, 0, {}, ("registered_ratio", 0.0))
-            else:
-                recs = [
-                    reconstruct_from_poses(
-                        pair, cameras, data.frames, image_ids, db, frames_dir, params, True, log_path
-                    )
-                ]
-                best = attempt("two-view", MapperRun(recs))
-        elif not use_ff:
-            best = attempt(cfg.mapper, run_mapper(db, frames_dir, params, log_path, keyframes))
-            other: _Attempt | None = None
-            alt_params = replace(params, kind=cfg.fallback_mapper)
-            if best.failure is not None and best.failure[0] in MAPPER_CHECKS and cfg.fallback_mapper != "none":
-                # A model that is incomplete or disagrees with its own two-view geometry gets a second opinion
-                # from the other mapper; the better-ranked attempt is kept.
-                alt = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path, keyframes))
-                log.info(
-                    "%s: %s failed %s; %s: %s", clip.clip_id, cfg.mapper, best.failure, cfg.fallback_mapper, alt.failure
-                )
-                best, other = sorted((best, alt), key=_Attempt.rank, reverse=True)
-            th = cfg.thresholds()
-            due = (
-                best.failure is None
-                and cfg.fallback_mapper not in ("none", cfg.mapper)
-                and (movers or best.values.get("pair_consistency", 1.0) < cfg.cross_check_below)
+    def _trigger_after_mapping(self, best: _Attempt, focal_estimated: bool) -> str | None:
+        """Why the initialiser gets a clip whose essential-matrix model ``best`` failed a check (``sfm.init =
+        auto``), or None."""
+        init = self.config.initialiser
+        if best.failure is None or init.mode != "auto" or init.backend == "none":
+            return None
+        return _init_reason(best.failure[0], focal_estimated)
+
+    def _essential(self, job: _Clip) -> _Attempt:
+        """The essential-matrix model: a stereo pair's from its essential matrix, any other clip's from the
+        mapper, the fallback mapper and the cross-check."""
+        if job.n == 2:
+            return self._two_view(job)
+        best, other = self._map_with_fallback(job)
+        self._cross_check(job, best, other)
+        return best
+
+    def _two_view(self, job: _Clip) -> _Attempt:
+        """A stereo pair's model from its essential matrix: COLMAP's mappers keep no two-frame model
+        (stages.sfm.two_view); there is no second mapper to cross-check with either, so the checks (pair
+        consistency, focal sensitivity) decide alone."""
+        cfg = self.config
+        try:
+            pair = two_view_initialisation(job.data, job.cameras, cfg.mapper.min_pair_inliers, seed=cfg.seed)
+        except InitialiserError as exc:
+            log.info("%s: two-view: %s", job.clip.clip_id, exc)
+            return _Attempt("two-view", "essential", None, 0, {}, ("registered_ratio", 0.0))
+        recs = [
+            reconstruct_from_poses(
+                pair,
+                job.cameras,
+                job.data.frames,
+                job.image_ids,
+                job.db,
+                job.frames_dir,
+                job.params,
+                True,
+                job.log_path,
             )
-            if due and other is None:
-                # A passing model whose witnesses are not unanimous, or a clip with movers: the other mapper
-                # must find the same poses (movers the masks missed bend one mapper's path and not the other's)
-                other = attempt(cfg.fallback_mapper, run_mapper(db, frames_dir, alt_params, log_path, keyframes))
-            for retry in range(1, cfg.cross_check_retries + 1):
-                if not due or other is None or self._confirms(best, other, n):
-                    break
-                # the witness mapper went wrong on this RANSAC seed (KITTI at 480 px: seed 0's incremental model
-                # AUC@30 40, seeds 1-4 100), or left frames out: one more run on another seed before the clip is
-                # given up
-                again = replace(params, kind=other.mapper, seed=cfg.seed + retry)
-                log.info(
-                    "%s: %s witness failed %s (registered %d); seed %d",
-                    clip.clip_id,
-                    other.mapper,
-                    other.failure,
-                    0 if other.rec is None else other.rec.num_reg_images(),
-                    again.seed,
-                )
-                other = attempt(other.mapper, run_mapper(db, frames_dir, again, log_path, keyframes))
-            if best.failure is None and other is not None:
-                if other.is_witness(th, n):
-                    best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
-                    best.values["witness_coverage"] = chk.witness_coverage(best.rec, other.rec)
-                elif due:
-                    # nothing confirms a model that its own two-view witnesses doubt: the other mapper's model
-                    # is missing or wrong (static-wide, 2x SIFT: the global model passed pair consistency at
-                    # 8 / 9 witnesses with translations 15-30 deg off; the incremental one failed it)
-                    best.values["mapper_agreement"] = 0.0
-                best.failure = chk.first_failure(best.values, th)
-        if best is not None and best.failure is not None and cfg.init == "auto" and cfg.initialiser != "none":
-            init_reason = _init_reason(best.failure[0], focal_estimated)
-            use_ff = init_reason is not None
-        focal_source = "estimated" if focal_estimated else source
-        if use_ff and init is None:
-            assert initialiser is not None
+        ]
+        return self._measured(job, "two-view", MapperRun(recs))
+
+    def _mapped(self, job: _Clip, params: MapperParams) -> _Attempt:
+        """The model of the mapper ``params.kind`` under ``params``, refined and measured."""
+        return self._measured(job, params.kind, run_mapper(job.db, job.frames_dir, params, job.log_path, job.keyframes))
+
+    def _measured(self, job: _Clip, mapper: str, run: MapperRun) -> _Attempt:
+        """The largest model of ``run``, refined and measured (:meth:`_attempt`)."""
+        att = self._attempt(
+            mapper,
+            run.models,
+            job.n,
+            job.image_ids,
+            job.data,
+            job.focal_estimated,
+            job.log_path,
+            "essential",
+            None if job.focal_estimated else job.cameras,
+        )
+        att.n_keyframes = run.n_keyframes
+        return att
+
+    def _map_with_fallback(self, job: _Clip) -> tuple[_Attempt, _Attempt | None]:
+        """The mapper's model, and the fallback mapper's when the first fails a check that may be the mapper's
+        fault (a model that is incomplete or disagrees with its own two-view geometry gets a second opinion).
+        Returns the better-ranked attempt and the other one (None: the fallback did not run)."""
+        cfg = self.config.mapper
+        best = self._mapped(job, job.params)
+        if best.failure is None or best.failure[0] not in MAPPER_CHECKS or cfg.fallback == "none":
+            return best, None
+        alt = self._mapped(job, replace(job.params, kind=cfg.fallback))
+        log.info("%s: %s failed %s; %s: %s", job.clip.clip_id, cfg.kind, best.failure, cfg.fallback, alt.failure)
+        best, other = sorted((best, alt), key=_Attempt.rank, reverse=True)
+        return best, other
+
+    def _cross_check_due(self, job: _Clip, best: _Attempt) -> bool:
+        """Whether the other mapper must confirm the passing model ``best``: its witnesses are not unanimous,
+        or the clip has movers (movers the masks missed bend one mapper's path and not the other's while
+        every other check passes)."""
+        cfg = self.config
+        return (
+            best.failure is None
+            and cfg.mapper.fallback not in ("none", cfg.mapper.kind)
+            and (job.movers or best.values.get("pair_consistency", 1.0) < cfg.cross_check.below)
+        )
+
+    def _cross_check(self, job: _Clip, best: _Attempt, other: _Attempt | None) -> None:
+        """The other mapper's model ``other`` (run here when due and missing, rerun on other seeds while it
+        cannot confirm ``best``) measured against ``best``: sets ``best``'s mapper agreement and witness
+        coverage and its first failure."""
+        due = self._cross_check_due(job, best)
+        if due and other is None:
+            other = self._mapped(job, replace(job.params, kind=self.config.mapper.fallback))
+        if due:
+            other = self._retried_witness(job, best, other)
+        if best.failure is None and other is not None:
+            self._agreement(job, best, other, due)
+
+    def _retried_witness(self, job: _Clip, best: _Attempt, other: _Attempt | None) -> _Attempt | None:
+        """``other``, rerun on the next seeds (up to ``sfm.cross_check_retries`` times) while it cannot confirm
+        ``best``: a witness mapper may go wrong on one RANSAC seed, or leave frames out, and the clip is given
+        up only when it fails on each."""
+        cfg = self.config
+        for retry in range(1, cfg.cross_check.retries + 1):
+            if other is None or self._confirms(best, other, job.n):
+                break
+            again = replace(job.params, kind=other.mapper, seed=cfg.seed + retry)
+            log.info(
+                "%s: %s witness failed %s (registered %d); seed %d",
+                job.clip.clip_id,
+                other.mapper,
+                other.failure,
+                0 if other.rec is None else other.rec.num_reg_images(),
+                again.seed,
+            )
+            other = self._mapped(job, again)
+        return other
+
+    def _agreement(self, job: _Clip, best: _Attempt, other: _Attempt, due: bool) -> None:
+        """Measure how far ``other`` confirms ``best`` (mapper agreement, witness coverage) and check ``best``
+        again. A model due a cross-check whose other mapper's model is missing or wrong fails mapper
+        agreement (0): nothing confirms a model that its own two-view witnesses doubt."""
+        th = self.config.checks.thresholds()
+        if other.is_witness(th, job.n):
+            best.values["mapper_agreement"] = chk.mapper_agreement(best.rec, other.rec)
+            best.values["witness_coverage"] = chk.witness_coverage(best.rec, other.rec)
+        elif due:
+            best.values["mapper_agreement"] = 0.0
+        best.failure = chk.first_failure(best.values, th)
+
+    def _initialise(
+        self, job: _Clip, initialiser: Initialiser, reason: str, best: _Attempt | None
+    ) -> tuple[_Attempt, str] | None:
+        """The model seeded by the initialiser's cameras (:meth:`_initialised`; the reference's when they
+        serve as the initialiser's), and the focal length's source. None when the initialiser has no cameras
+        for the clip and there is an essential-matrix model ``best`` to keep (without one the clip fails,
+        and is retried)."""
+        init = job.given_init
+        if init is None:
             try:
-                init = initialiser.initialise(clip.source, frames, frames_dir)
+                init = initialiser.initialise(job.clip.source, job.frames, job.frames_dir)
             except InitialiserError as exc:
-                if best is None:  # nothing else to go on: the clip fails (and is retried)
+                if best is None:
                     raise
                 log.warning(
-                    "%s: the initialiser has no cameras (%s); the clip keeps its own verdict", clip.clip_id, exc
+                    "%s: the initialiser has no cameras (%s); the clip keeps its own verdict", job.clip.clip_id, exc
                 )
-                use_ff = False
-        if use_ff:
-            assert init is not None and init_reason is not None
-            best, focal_source = self._initialised(
-                init,
-                init_reason,
-                cameras,
-                frame_sizes,
-                per_frame,
-                focal_estimated,
-                data,
-                image_ids,
-                db,
-                frames_dir,
-                params,
-                log_path,
-            )
-            focal_source = focal_source or source
-        assert best is not None
+                return None
+        best, focal_source = self._initialised(
+            init,
+            reason,
+            job.cameras,
+            job.frame_sizes,
+            job.per_frame,
+            job.focal_estimated,
+            job.data,
+            job.image_ids,
+            job.db,
+            job.frames_dir,
+            job.params,
+            job.log_path,
+        )
+        return best, focal_source or job.intrinsics_source
+
+    def _record(
+        self, job: _Clip, best: _Attempt, init_reason: str | None, focal_source: str, mapper_seconds: float
+    ) -> StageResult:
+        """The row of the model kept, ``best``, and its artifacts (``checks.json``, ``sparse/``, ``scene/``):
+        ``ok``, or ``rejected`` naming the failed check (with what the user can do) or the missing model."""
+        cfg = self.config
+        out = job.out
         rec = best.rec
         columns: dict[str, Any] = {
             "mapper": best.mapper,
             "init": best.init,
-            "init_reason": init_reason if use_ff else None,
+            "init_reason": init_reason,
             "focal_source": focal_source,
             "focal_prior_px": best.focal_prior_px,
-            "n_frames": n,
+            "n_frames": job.n,
             "n_models": best.n_models,
             "n_keyframes": best.n_keyframes,
-            "intrinsics_source": source,
-            "n_cameras": len(cameras),
-            "movers": movers,
-            "mapper_seconds": time.perf_counter() - t,
+            "intrinsics_source": job.intrinsics_source,
+            "n_cameras": len(job.cameras),
+            "movers": job.movers,
+            "mapper_seconds": mapper_seconds,
         }
         if rec is None:
             return StageResult.rejected(
@@ -549,7 +592,7 @@ class SfmStage(Stage):
                 failed_value=0.0,
                 **columns,
             )
-        values = {**best.values, "homography_ratio": h_ratio}
+        values = {**best.values, "homography_ratio": job.h_ratio}
         columns.update(values)
         columns["n_registered"] = rec.num_reg_images()
         columns["n_points"] = rec.num_points3D()
@@ -561,7 +604,10 @@ class SfmStage(Stage):
         rec.write_binary(str(out / "sparse"))
         if cfg.write_scene:
             meta = {"stage": "sfm", "mapper": best.mapper, "init": best.init, "checks": values}
-            export_scene(out / "scene", rec, data.frames, data.sources, image_ids, frames_dir, meta, cfg.num_threads)
+            data = job.data
+            export_scene(
+                out / "scene", rec, data.frames, data.sources, job.image_ids, job.frames_dir, meta, cfg.num_threads
+            )
         if best.failure is not None:
             name, value = best.failure
             return StageResult.rejected(
@@ -602,14 +648,14 @@ class SfmStage(Stage):
             if att.failure is None or att.failure[0] not in FOCAL_CHECKS:
                 return att, "estimated"
         # the frames do not determine the focal length: the initialiser's is the label
-        if cfg.initialiser_focal_bound > 0:
+        if cfg.initialiser.focal_bound > 0:
             att = self._seeded(init, prior, params, True, None, data, image_ids, db, frames_dir, log_path)
             for name in ("focal_sensitivity", "focal_uncertainty_pct"):
                 att.values.pop(name, None)
             if att.rec is not None:
                 cams = chk.registered_cameras(att.rec)
                 att.values["initialiser_focal_change"] = abs(np.median([chk.mean_focal(c) for c in cams]) / f_prior - 1)
-            th = replace(cfg.thresholds(), max_initialiser_focal_change=cfg.initialiser_focal_bound)
+            th = replace(cfg.checks.thresholds(), max_initialiser_focal_change=cfg.initialiser.focal_bound)
             att.failure = chk.first_failure(att.values, th) if att.rec is not None else att.failure
         else:
             held = replace(params, refine_intrinsics=False)
@@ -634,9 +680,9 @@ class SfmStage(Stage):
         refine and measure; the relative rotations must stay near the initialiser's."""
         cfg = self.config
         rec = reconstruct_from_poses(
-            init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.refine, log_path
+            init, cameras, data.frames, image_ids, db, frames_dir, params, cfg.initialiser.refine_poses, log_path
         )
-        if cfg.refine and not init.known.all() and rec.num_reg_images() >= 2:
+        if cfg.initialiser.refine_poses and not init.known.all() and rec.num_reg_images() >= 2:
             with colmap_log(log_path):
                 try:
                     register_remaining(db, rec, incremental_options(params))
@@ -653,31 +699,24 @@ class SfmStage(Stage):
             f"feed-forward:{init.backend}",
             given,
         )
-        if att.rec is not None and cfg.refine:
+        if att.rec is not None and cfg.initialiser.refine_poses:
             att.values["initialiser_rotation_deg"] = chk.rotation_change_deg(
                 init.cam_from_worlds, init.known, att.rec, image_ids
             )
-            att.failure = chk.first_failure(att.values, cfg.thresholds())
+            att.failure = chk.first_failure(att.values, cfg.checks.thresholds())
         return att
 
     def _keyframes(self, data: MatchesData) -> list[str] | None:
         """Names of the frames the incremental mapper maps first (a video only), or None for every frame."""
         cfg = self.config
-        if not cfg.keyframes or not data.ordered:
+        if not cfg.keyframes.enabled or not data.ordered:
             return None
-        p = KeyframeParams(
-            cfg.keyframe_min_frames,
-            cfg.keyframe_max_gap,
-            cfg.keyframe_min_covisibility,
-            cfg.keyframe_min_matches,
-            cfg.keyframe_max_share,
-        )
-        idx = select_keyframes([len(k) for k in data.keypoints], data.matches, p)
+        idx = select_keyframes([len(k) for k in data.keypoints], data.matches, cfg.keyframes.params())
         return None if idx is None else [data.frames[i] for i in idx]
 
     def _confirms(self, best: _Attempt, other: _Attempt, n: int) -> bool:
         """``other`` can confirm ``best``: it is a witness and registered enough of ``best``'s frames."""
-        th = self.config.thresholds()
+        th = self.config.checks.thresholds()
         if not other.is_witness(th, n) or best.rec is None or other.rec is None:
             return False
         return th.min_witness_coverage is None or chk.witness_coverage(best.rec, other.rec) >= th.min_witness_coverage
@@ -700,17 +739,19 @@ class SfmStage(Stage):
         if rec is None:
             return _Attempt(mapper, init, None, len(models), {}, ("registered_ratio", 0.0))
         cfg = self.config
-        poses_kept = not cfg.refine and init.startswith("feed-forward")  # an initialiser's poses, kept as given
+        poses_kept = not cfg.initialiser.refine_poses and init.startswith(
+            "feed-forward"
+        )  # an initialiser's poses, kept as given
         with colmap_log(log_path):  # the refinement's and focal-sensitivity's bundle adjustments log through glog
             report = refine(
                 rec,
                 RefineParams(
-                    0 if poses_kept else cfg.refine_rounds,  # kept poses are not adjusted here either
-                    cfg.refine_filter_factor,
-                    cfg.refine_loss_factor,
-                    cfg.refine_min_filter_px,
+                    0 if poses_kept else cfg.refine.rounds,  # kept poses are not adjusted here either
+                    cfg.refine.filter_factor,
+                    cfg.refine.loss_factor,
+                    cfg.refine.min_filter_px,
                     refine_intrinsics=focal_estimated,
-                    refine_principal_point=cfg.refine_principal_point,
+                    refine_principal_point=cfg.refine.principal_point,
                     num_threads=cfg.num_threads,
                 ),
             )
@@ -719,7 +760,7 @@ class SfmStage(Stage):
                 check_calibration_kept(rec, given_cameras)
             values = self._measure(rec, n, image_ids, data, focal_estimated, poses_estimated=not poses_kept)
         values["refine_dropped_share"] = report.n_dropped / max(1, report.n_observations)
-        return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, self.config.thresholds()))
+        return _Attempt(mapper, init, rec, len(models), values, chk.first_failure(values, cfg.checks.thresholds()))
 
     def _measure(
         self,
@@ -734,17 +775,17 @@ class SfmStage(Stage):
         (``sfm.refine = false``): the data did not make them, so their uncertainty under the data says
         nothing about them and is not measured."""
         cams = chk.registered_cameras(rec)
-        th = self.config.thresholds()
+        th = self.config.checks.thresholds()
         witnesses = chk.pair_witnesses(
             rec,
             image_ids,
             data.keypoints,
             data.matches,
             h_ratios={(t["i"], t["j"]): t["h_ratio"] for t in data.two_view},
-            max_h_ratio=self.config.pair_max_h_ratio,
+            max_h_ratio=self.config.checks.pair_max_h_ratio,
             threads=self.config.num_threads,
         )
-        consistency = chk.pair_consistency(witnesses, self.config.pair_min_explained_share)
+        consistency = chk.pair_consistency(witnesses, self.config.checks.pair_min_explained_share)
         values = {
             "registered_ratio": rec.num_reg_images() / n,
             "fov_deg": chk.clip_fov_deg(cams, th.min_fov_deg, th.max_fov_deg),
