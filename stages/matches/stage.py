@@ -197,6 +197,8 @@ class MatchesStage(Stage):
         )
 
     def process(self, clip: ClipInput, upstream: Mapping[str, Mapping[str, Any]], ctx: StageContext) -> StageResult:
+        """Frames and masks; features, pairs and each backend's matches (:meth:`_match`); every pair verified
+        (:meth:`_verify`); tracks, artifacts and the row."""
         cfg = self.config
         entries, rgbs = _read_frames(ctx.upstream_dir("ingest"))
         names = [e["name"] for e in entries]
@@ -207,9 +209,53 @@ class MatchesStage(Stage):
         )
         masks_dir = ctx.upstream_dirs.get("masks") if cfg.use_masks else None
         masks = read_masks(masks_dir, names, [im.shape[:2] for im in rgbs], cfg.mask_dilate) if masks_dir else None
+        outputs, pairs, strategy = self._match(clip, rgbs, masks, ordered)
+        keypoints, putative, per_backend = merge_backends(outputs, n)
+        t = time.perf_counter()
+        verified, two_view = self._verify(outputs, per_backend, keypoints, putative)
+        t_verify = time.perf_counter() - t
+        _, _, stats = build_tracks([len(k) for k in keypoints], verified)
+        write_matches(
+            ctx.artifact_dir,
+            names,
+            [e["source"] for e in entries],
+            (rgbs[0].shape[1], rgbs[0].shape[0]),
+            keypoints,
+            verified,
+            two_view,
+            ordered,
+        )
+        columns = {
+            "n_frames": n,
+            "ordered": ordered,
+            "pair_strategy": strategy,
+            "pairs": len(set(pairs) | set(putative)),
+            "verified_pairs": len(verified),
+            "matches": int(sum(len(m) for m in verified.values())),
+            "keypoints": int(sum(len(k) for k in keypoints)),
+            "tracks": stats.n_tracks,
+            "mean_track_length": stats.mean_length,
+            "inconsistent_tracks": stats.n_inconsistent,
+            "backends": ",".join(o.name for o in outputs),
+            "backend_seconds": json.dumps({o.name: round(o.seconds, 3) for o in outputs}),
+            "verify_seconds": t_verify,
+            "masked": masks is not None,
+        }
+        log.info("%s: %d pairs, %d verified, %d tracks", clip.clip_id, columns["pairs"], len(verified), stats.n_tracks)
+        if n < 2 or not verified:
+            return StageResult.rejected("no verified image pair", reason_code="matches.no_verified_pair", **columns)
+        return StageResult(columns=columns)
+
+    def _match(
+        self, clip: ClipInput, rgbs: list[np.ndarray], masks: list[np.ndarray] | None, ordered: bool
+    ) -> tuple[list[BackendOutput], list[tuple[int, int]], str]:
+        """SIFT features of every frame, the pairs to match (:func:`~stages.matches.pairs.select_pairs`: a
+        window and retrieval loop closures for ordered frames) and each backend's putative matches. Returns
+        the backends' outputs (sift, klt, lightglue, those that ran), the pairs and the pair strategy."""
+        cfg = self.config
+        n = len(rgbs)
         grays = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgbs]
         frame_masks = masks if masks is not None else [None] * n
-
         outputs: list[BackendOutput] = []
         t0 = time.perf_counter()
         feats = thread_map(
@@ -254,9 +300,18 @@ class MatchesStage(Stage):
             out = lg.run(rgbs, pairs, masks)
             out.seconds = time.perf_counter() - t
             outputs.append(out)
+        return outputs, pairs, strategy
 
-        keypoints, putative, per_backend = merge_backends(outputs, n)
-        t = time.perf_counter()
+    def _verify(
+        self,
+        outputs: list[BackendOutput],
+        per_backend: list[dict[tuple[int, int], np.ndarray]],
+        keypoints: list[np.ndarray],
+        putative: dict[tuple[int, int], np.ndarray],
+    ) -> tuple[dict[tuple[int, int], np.ndarray], list[dict[str, Any]]]:
+        """Every putative pair verified (:func:`verify_merged`; the merged matches at once when ``verify_mode``
+        is joint). Returns the verified pairs' inlier matches and, per pair, its ``two_view.json`` entry."""
+        cfg = self.config
         vp = VerifyParams(max_error=cfg.verify_max_error, min_inliers=cfg.verify_min_inliers)
         anchor, tracked = _split_backends(outputs, per_backend)
         verified: dict[tuple[int, int], np.ndarray] = {}
@@ -283,35 +338,4 @@ class MatchesStage(Stage):
             )
             if tv.F is not None and len(m) >= cfg.verify_min_inliers:
                 verified[(i, j)] = m
-        t_verify = time.perf_counter() - t
-        _, _, stats = build_tracks([len(k) for k in keypoints], verified)
-        write_matches(
-            ctx.artifact_dir,
-            names,
-            [e["source"] for e in entries],
-            (rgbs[0].shape[1], rgbs[0].shape[0]),
-            keypoints,
-            verified,
-            two_view,
-            ordered,
-        )
-        columns = {
-            "n_frames": n,
-            "ordered": ordered,
-            "pair_strategy": strategy,
-            "pairs": len(set(pairs) | set(putative)),
-            "verified_pairs": len(verified),
-            "matches": int(sum(len(m) for m in verified.values())),
-            "keypoints": int(sum(len(k) for k in keypoints)),
-            "tracks": stats.n_tracks,
-            "mean_track_length": stats.mean_length,
-            "inconsistent_tracks": stats.n_inconsistent,
-            "backends": ",".join(o.name for o in outputs),
-            "backend_seconds": json.dumps({o.name: round(o.seconds, 3) for o in outputs}),
-            "verify_seconds": t_verify,
-            "masked": masks is not None,
-        }
-        log.info("%s: %d pairs, %d verified, %d tracks", clip.clip_id, columns["pairs"], len(verified), stats.n_tracks)
-        if n < 2 or not verified:
-            return StageResult.rejected("no verified image pair", reason_code="matches.no_verified_pair", **columns)
-        return StageResult(columns=columns)
+        return verified, two_view
