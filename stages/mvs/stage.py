@@ -244,40 +244,11 @@ class MVSStage(Stage):
             masked_fraction=float(masks.mean()) if masks is not None else 0.0,
         )
         t0 = time.perf_counter()
-        costs = None
         if cfg.backend == "colmap":
-            opts = ColmapOptions(cfg.colmap_geom_consistency, cfg.colmap_window_radius, cfg.colmap_iterations)
-            opts = replace(opts, timeout_s=cfg.colmap_timeout_s)
-            # COLMAP undistorts from the frames the sparse model was built on (ingest's), not sfm's undistorted copies
-            frames = (
-                ctx.upstream_dirs["ingest"] / "frames"
-                if "ingest" in ctx.upstream_dirs
-                else sfm_dir / "scene" / "images"
-            )
-            depths = run_colmap(scene, sfm_dir / "sparse", frames, ctx.artifact_dir / "colmap", opts)
-            if masks is not None:
-                depths[masks] = 0
-            normals = np.zeros((*depths.shape, 3), dtype=np.float32)
-            columns["device"] = "cuda"
+            depths, normals, costs, device = self._colmap(scene, masks, sfm_dir, ctx)
         else:
-            import torch
-
-            from stages.mvs.patchmatch import pick_device, run_patchmatch
-
-            device = pick_device(cfg.device)
-            if device == "cpu":
-                torch.set_num_threads(1)  # the threads evaluate cost chunks each (stages.mvs.chunks)
-            res = run_patchmatch(
-                scene.images,
-                scene.intrinsics,
-                scene.cam_from_worlds,
-                sources,
-                ranges,
-                masks,
-                cfg.patchmatch_options(device),
-            )
-            depths, normals, costs = res.depths, res.normals, res.costs
-            columns["device"] = device
+            depths, normals, costs, device = self._patchmatch(scene, sources, ranges, masks)
+        columns["device"] = device
         seconds = time.perf_counter() - t0
         has = depths > 0
         columns.update(
@@ -286,13 +257,7 @@ class MVSStage(Stage):
             median_cost=float(np.median(costs[has])) if costs is not None and has.any() else None,
             seconds_per_frame=seconds / len(scene),
         )
-        write_scene(ctx.artifact_dir / "scene", replace(scene, depths=depths))
-        _write_dense(ctx.artifact_dir / "dense", scene.image_names, normals, costs)
-        plan = [
-            {"name": n, "sources": [scene.image_names[j] for j in s], "depth_range": [float(r[0]), float(r[1])]}
-            for n, s, r in zip(scene.image_names, sources, ranges, strict=True)
-        ]
-        (ctx.artifact_dir / "views.json").write_text(json.dumps(plan, indent=1))
+        _write_outputs(ctx.artifact_dir, scene, depths, normals, costs, sources, ranges)
         log.info(
             "%s: mvs %s, %.2f s/frame, %.1f%% pixels with depth",
             clip.clip_id,
@@ -305,3 +270,65 @@ class MVSStage(Stage):
                 "dense stereo found no depth in any frame", reason_code="mvs.no_depth", **columns
             )
         return StageResult(columns=columns)
+
+    def _colmap(
+        self, scene: Scene, masks: np.ndarray | None, sfm_dir: Path, ctx: StageContext
+    ) -> tuple[np.ndarray, np.ndarray, None, str]:
+        """COLMAP's PatchMatch (CUDA) on ``scene``: (N, H, W) depths (0 where masked or none), zero normals, no
+        costs, and the device."""
+        cfg: Config = self.config  # type: ignore[assignment]
+        opts = ColmapOptions(cfg.colmap_geom_consistency, cfg.colmap_window_radius, cfg.colmap_iterations)
+        opts = replace(opts, timeout_s=cfg.colmap_timeout_s)
+        # COLMAP undistorts from the frames the sparse model was built on (ingest's), not sfm's undistorted copies
+        frames = (
+            ctx.upstream_dirs["ingest"] / "frames" if "ingest" in ctx.upstream_dirs else sfm_dir / "scene" / "images"
+        )
+        depths = run_colmap(scene, sfm_dir / "sparse", frames, ctx.artifact_dir / "colmap", opts)
+        if masks is not None:
+            depths[masks] = 0
+        normals = np.zeros((*depths.shape, 3), dtype=np.float32)
+        return depths, normals, None, "cuda"
+
+    def _patchmatch(
+        self, scene: Scene, sources: list[list[int]], ranges: np.ndarray, masks: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """Our PatchMatch (:mod:`stages.mvs.patchmatch`) on ``scene``: (N, H, W) depths, (N, H, W, 3) normals,
+        (N, H, W) costs, and the torch device it ran on."""
+        import torch
+
+        from stages.mvs.patchmatch import pick_device, run_patchmatch
+
+        cfg: Config = self.config  # type: ignore[assignment]
+        device = pick_device(cfg.device)
+        if device == "cpu":
+            torch.set_num_threads(1)  # the threads evaluate cost chunks each (stages.mvs.chunks)
+        res = run_patchmatch(
+            scene.images,
+            scene.intrinsics,
+            scene.cam_from_worlds,
+            sources,
+            ranges,
+            masks,
+            cfg.patchmatch_options(device),
+        )
+        return res.depths, res.normals, res.costs, device
+
+
+def _write_outputs(
+    out: Path,
+    scene: Scene,
+    depths: np.ndarray,
+    normals: np.ndarray,
+    costs: np.ndarray | None,
+    sources: list[list[int]],
+    ranges: np.ndarray,
+) -> None:
+    """The artifacts: ``scene/`` with the depths, ``dense/`` (normals, costs) and ``views.json`` (per frame its
+    source views and depth range)."""
+    write_scene(out / "scene", replace(scene, depths=depths))
+    _write_dense(out / "dense", scene.image_names, normals, costs)
+    plan = [
+        {"name": n, "sources": [scene.image_names[j] for j in s], "depth_range": [float(r[0]), float(r[1])]}
+        for n, s, r in zip(scene.image_names, sources, ranges, strict=True)
+    ]
+    (out / "views.json").write_text(json.dumps(plan, indent=1))
