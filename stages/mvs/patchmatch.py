@@ -239,52 +239,16 @@ def run_patchmatch(
     for i in range(n):
         if not sources[i]:
             continue
-        gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i)
         rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
-        depth = normal = None
-        prev = None
-        for li in reversed(range(len(pyr))):
-            fr = _Frame(i, pyr[li], cams, sources[i], opts, device)
-            m = fr.size[0] * fr.size[1]
-            if depth is None:
-                depth = random_depths(m, rng[0], rng[1], gen, device)
-                normal = random_normals(fr.rays, opts.propagation.max_normal_angle, gen)
-            else:
-                depth, normal = _upsample(depth, normal, prev, fr.size)
-            cost = fr.full_cost(depth, normal)
-            fine = li == 0 and len(pyr) > 1
-            iters = opts.fine_iterations if li == 0 else opts.coarse_iterations
-            fr.sweep(depth, normal, cost, rng, iters, gen, random_planes=not fine or opts.fine_random_planes)
-            prev = fr.size
-        depths[i], normals[i], costs[i] = depth, normal, cost
-        log.debug("frame %d photometric: median cost %.3f", i, float(cost.median()))
+        depths[i], normals[i], costs[i] = _photometric(i, pyr, cams, sources[i], rng, opts, device)
+        log.debug("frame %d photometric: median cost %.3f", i, float(costs[i].median()))
     limits = torch.tensor(
         [[opts.max_cost if len(s) > 1 else min(opts.max_cost, opts.max_cost_one_source)] for s in sources],
         device=device,
     )
     for p in range(opts.geom_passes):
-        src_depths = depths.clone()
-        if masks is not None:
-            src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
-        src_depths[costs > limits] = 0
-        for i in range(n):
-            if not sources[i]:
-                continue
-            gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
-            rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
-            fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
-            fr.views.depths = src_depths[list(sources[i])].reshape(len(sources[i]), h, w)
-            fr.geometric = True
-            depth, normal = depths[i].clone(), normals[i].clone()
-            cost = fr.full_cost(depth, normal)
-            fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
-            depths[i], normals[i], costs[i] = depth, normal, cost
-    bad = costs > limits
-    if masks is not None:
-        bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
-    rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)
-    bad |= (depths < rngs[:, :1]) | (depths > rngs[:, 1:])
-    depths[bad] = 0
+        _geometric_pass(p, depths, normals, costs, limits, masks, pyr, cams, sources, depth_ranges, opts, device)
+    _drop_unreliable(depths, costs, limits, masks, depth_ranges, device)
     secs = time.perf_counter() - t0
     return PatchMatchResult(
         depths=depths.reshape(n, h, w).cpu().numpy().astype(np.float32),
@@ -292,6 +256,93 @@ def run_patchmatch(
         costs=costs.reshape(n, h, w).cpu().numpy().astype(np.float32),
         seconds=secs,
     )
+
+
+def _photometric(
+    i: int,
+    pyr: list[_Level],
+    cams: np.ndarray,
+    sources: Sequence[int],
+    rng: tuple[float, float],
+    opts: PatchMatchOptions,
+    device: torch.device,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Frame ``i``'s photometric PatchMatch, coarse to fine: random planes within the depth range ``rng`` on
+    the coarsest level, swept, then upsampled and swept again on each finer one. Returns the finest level's
+    (M,) depths, (M, 3) normals and (M,) costs, M its pixels."""
+    gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i)
+    depth = normal = None
+    prev = None
+    for li in reversed(range(len(pyr))):
+        fr = _Frame(i, pyr[li], cams, sources, opts, device)
+        m = fr.size[0] * fr.size[1]
+        if depth is None:
+            depth = random_depths(m, rng[0], rng[1], gen, device)
+            normal = random_normals(fr.rays, opts.propagation.max_normal_angle, gen)
+        else:
+            depth, normal = _upsample(depth, normal, prev, fr.size)
+        cost = fr.full_cost(depth, normal)
+        fine = li == 0 and len(pyr) > 1
+        iters = opts.fine_iterations if li == 0 else opts.coarse_iterations
+        fr.sweep(depth, normal, cost, rng, iters, gen, random_planes=not fine or opts.fine_random_planes)
+        prev = fr.size
+    return depth, normal, cost
+
+
+def _geometric_pass(
+    p: int,
+    depths: torch.Tensor,
+    normals: torch.Tensor,
+    costs: torch.Tensor,
+    limits: torch.Tensor,
+    masks: np.ndarray | None,
+    pyr: list[_Level],
+    cams: np.ndarray,
+    sources: Sequence[Sequence[int]],
+    depth_ranges: np.ndarray,
+    opts: PatchMatchOptions,
+    device: torch.device,
+) -> None:
+    """Geometric pass ``p``, in place on the (N, M) ``depths``, (N, M, 3) ``normals`` and (N, M) ``costs``: each
+    frame swept again on the finest level, its cost adding the disagreement with its sources' depths (those
+    within their frame's cost limit in ``limits``, (N, 1), and outside the masks)."""
+    n = len(sources)
+    h, w = pyr[0].gray[0].shape
+    src_depths = depths.clone()
+    if masks is not None:
+        src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
+    src_depths[costs > limits] = 0
+    for i in range(n):
+        if not sources[i]:
+            continue
+        gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
+        rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
+        fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
+        fr.views.depths = src_depths[list(sources[i])].reshape(len(sources[i]), h, w)
+        fr.geometric = True
+        depth, normal = depths[i].clone(), normals[i].clone()
+        cost = fr.full_cost(depth, normal)
+        fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
+        depths[i], normals[i], costs[i] = depth, normal, cost
+
+
+def _drop_unreliable(
+    depths: torch.Tensor,
+    costs: torch.Tensor,
+    limits: torch.Tensor,
+    masks: np.ndarray | None,
+    depth_ranges: np.ndarray,
+    device: torch.device,
+) -> None:
+    """Zero, in place, the (N, M) ``depths`` of pixels over their frame's cost limit, inside the masks or
+    outside their frame's depth range."""
+    n = len(depths)
+    bad = costs > limits
+    if masks is not None:
+        bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
+    rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)
+    bad |= (depths < rngs[:, :1]) | (depths > rngs[:, 1:])
+    depths[bad] = 0
 
 
 def pick_device(name: str) -> str:
