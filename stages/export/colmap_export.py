@@ -97,6 +97,23 @@ def build_sparse(
         log.info("sfm model and scene differ by a similarity (scale %.6g); points are mapped", s)
 
     rec = pycolmap.Reconstruction()
+    frame_cam = _add_pinhole_cameras(rec, intrinsics, sizes)
+    obs: list[dict[int, np.ndarray]] = [{} for _ in exported_names]
+    for i in shared:
+        obs[i] = _undistorted_observations(src, src_of[i], intrinsics[i])
+    index_of = _add_images(rec, obs, exported_names, frame_cam, cam_from_worlds)
+    point_ids = sorted({pid for o in obs for pid in o})
+    tracks = _add_points(rec, src, point_ids, index_of, (s, r, t))
+    rec.update_point_3d_errors()
+    err = float(rec.compute_mean_reprojection_error()) if tracks else 0.0
+    return rec, SparseExport(len(tracks), sum(len(f) for f in tracks), tracks, err)
+
+
+def _add_pinhole_cameras(rec: Any, intrinsics: np.ndarray, sizes: list[tuple[int, int]]) -> list[int]:
+    """Add one PINHOLE camera per distinct (K, width, height) of the exported frames to ``rec`` (COLMAP's
+    pixel-corner convention); returns each frame's camera id."""
+    import pycolmap
+
     cam_ids: dict[tuple, int] = {}
     frame_cam: list[int] = []
     for k, (w, h) in zip(intrinsics, sizes, strict=True):
@@ -110,21 +127,33 @@ def build_sparse(
             cam.camera_id = cam_ids[key]
             rec.add_camera_with_trivial_rig(cam)
         frame_cam.append(cam_ids[key])
+    return frame_cam
 
-    # Undistorted observations per exported frame: {point3D_id: (x, y)} in exported pixels (COLMAP convention).
-    obs: list[dict[int, np.ndarray]] = [{} for _ in exported_names]
-    for i in shared:
-        im = src_of[i]
-        pts = [(p.point3D_id, p.xy) for p in im.points2D if p.has_point3D()]
-        if not pts:
-            continue
-        xy = np.array([p[1] for p in pts], dtype=np.float64)
-        norm = src.cameras[im.camera_id].cam_from_img(xy)
-        k = intrinsics[i]
-        px = norm @ k[:2, :2].T + (k[:2, 2] + 0.5)
-        obs[i] = {pid: px[j] for j, (pid, _) in enumerate(pts) if np.all(np.isfinite(px[j]))}
 
-    point_ids = sorted({pid for o in obs for pid in o})
+def _undistorted_observations(src: Any, im: Any, k: np.ndarray) -> dict[int, np.ndarray]:
+    """The observations of the sfm model ``src``'s image ``im`` undistorted through its camera and expressed in
+    the exported pinhole camera ``k`` (3, 3), ours: {point3D_id: (x, y)} in exported pixels, COLMAP's
+    convention (finite ones only)."""
+    pts = [(p.point3D_id, p.xy) for p in im.points2D if p.has_point3D()]
+    if not pts:
+        return {}
+    xy = np.array([p[1] for p in pts], dtype=np.float64)
+    norm = src.cameras[im.camera_id].cam_from_img(xy)
+    px = norm @ k[:2, :2].T + (k[:2, 2] + 0.5)
+    return {pid: px[j] for j, (pid, _) in enumerate(pts) if np.all(np.isfinite(px[j]))}
+
+
+def _add_images(
+    rec: Any,
+    obs: list[dict[int, np.ndarray]],
+    exported_names: list[str],
+    frame_cam: list[int],
+    cam_from_worlds: np.ndarray,
+) -> list[dict[int, int]]:
+    """Add the exported frames to ``rec`` as images ``1..N`` with their observations ``obs`` as keypoints
+    (ordered by 3D point id) and their (3, 4) poses; returns per frame {point3D_id: keypoint index}."""
+    import pycolmap
+
     keypoints: list[list[np.ndarray]] = [[] for _ in exported_names]
     index_of: list[dict[int, int]] = [{} for _ in exported_names]
     for i, o in enumerate(obs):
@@ -135,11 +164,25 @@ def build_sparse(
         kp = np.array(keypoints[i], dtype=np.float64).reshape(-1, 2)
         image = pycolmap.Image(name=name, keypoints=kp, camera_id=frame_cam[i], image_id=i + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(np.asarray(cam_from_worlds[i], dtype=np.float64)))
+    return index_of
 
+
+def _add_points(
+    rec: Any,
+    src: Any,
+    point_ids: list[int],
+    index_of: list[dict[int, int]],
+    similarity: tuple[float, np.ndarray, np.ndarray],
+) -> list[list[int]]:
+    """Add the sfm model ``src``'s 3D points ``point_ids`` that at least two exported frames observe to
+    ``rec``, mapped into the scene's world frame by ``similarity`` (s, R, t); returns per point added the
+    frame indices observing it."""
+    import pycolmap
+
+    s, r, t = similarity
     tracks: list[list[int]] = []
-    n_obs = 0
     for pid in point_ids:
-        frames = [i for i in range(len(exported_names)) if pid in index_of[i]]
+        frames = [i for i in range(len(index_of)) if pid in index_of[i]]
         if len(frames) < 2:
             continue
         track = pycolmap.Track()
@@ -149,10 +192,7 @@ def build_sparse(
         xyz = s * r @ np.asarray(p.xyz, dtype=np.float64) + t
         rec.add_point3D(xyz, track, np.asarray(p.color, dtype=np.uint8))
         tracks.append(frames)
-        n_obs += len(frames)
-    rec.update_point_3d_errors()
-    err = float(rec.compute_mean_reprojection_error()) if tracks else 0.0
-    return rec, SparseExport(len(tracks), n_obs, tracks, err)
+    return tracks
 
 
 def write_sparse(rec: Any, out_dir: Path) -> Path:
