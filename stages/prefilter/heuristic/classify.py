@@ -19,7 +19,8 @@ import numpy as np
 
 from stages.prefilter.frames import common_size, to_gray
 from stages.prefilter.heuristic import blur, dynamics, overlay, parallax, synthetic_content, texture
-from stages.prefilter.heuristic.transitions import find_transitions
+from stages.prefilter.heuristic.parallax import ParallaxScores
+from stages.prefilter.heuristic.transitions import Transitions, find_transitions
 from stages.prefilter.prompt import Verdict
 from stages.prefilter.reasons import ReasonCode
 
@@ -34,16 +35,68 @@ class HeuristicResult:
     codes: tuple[ReasonCode, ...]  # one per reason of the verdict, in its order
 
 
+@dataclass(frozen=True)
+class _Measures:
+    """What the rules read, each as its manifest column describes it (:meth:`scores`); ``box``: the overlay's
+    bounding box (None without one); ``scene``: step 3's answer."""
+
+    tr: Transitions
+    flat: float
+    palette: int
+    screen: bool
+    par: ParallaxScores
+    moving_camera: bool
+    blur_ratio: float
+    blur_moving_frames: int
+    overlay: float
+    box: Any
+    textured: float
+    repetitive: float
+    moving_fraction: float
+    dominance: float
+    scene: str
+
+    def scores(self) -> dict[str, Any]:
+        return {
+            **self.tr.scores,
+            "flat_fraction": self.flat,
+            "palette_colours": self.palette,
+            "blur_ratio": self.blur_ratio,
+            "blur_moving_frames": self.blur_moving_frames,
+            "overlay_fraction": self.overlay,
+            "camera_motion": self.par.motion,
+            "parallax": self.par.parallax,
+            "parallax_pairs": self.par.n_pairs,
+            "textured_fraction": self.textured,
+            "repetitive_fraction": self.repetitive,
+            "moving_fraction": self.moving_fraction,
+            "dynamic_dominance": self.dominance,
+        }
+
+
 def classify(
     cfg: Any, frames: list[np.ndarray], entries: list[dict[str, Any]], source: str, source_kind: str
 ) -> HeuristicResult:
     """Scores and verdict for one clip. ``frames``: ingest RGB frames; ``cfg``: the prefilter Config."""
+    m = _measure(cfg, frames, source, source_kind)
+    scores, cut_frames = m.scores(), m.tr.cut_frames
+    hard = _hard_reasons(cfg, m, source_kind)
+    if hard:
+        return _result("REJECT_HARD", hard, m.scene, scores, cut_frames)
+    soft = _soft_reasons(cfg, m)
+    if soft:
+        return _result("REJECT_SOFT", soft, m.scene, scores, cut_frames)
+    return _result("ACCEPT", [(ReasonCode.ACCEPT, "Good candidate")], m.scene, scores, cut_frames)
+
+
+def _measure(cfg: Any, frames: list[np.ndarray], source: str, source_kind: str) -> _Measures:
+    """Every measurement the rules read, on the frames brought to one size (parallax of a photo collection
+    on each photo at its own size)."""
     own_size = frames
     frames = common_size(frames)
     gray = [to_gray(f, cfg.work_side) for f in frames]
 
     tr = find_transitions(cfg, source, source_kind, frames)
-    cut_frames = tr.cut_frames
 
     flat, palette = synthetic_content.flat_and_palette([_shrink(f, cfg.work_side) for f in frames])
     screen = flat >= cfg.screen_min_flat and palette <= cfg.screen_max_palette
@@ -78,41 +131,40 @@ def classify(
     dyn_q = float(np.quantile(fr, cfg.dynamic_quantile)) if len(fr) else 0.0
     dominance = float(np.median(fr)) if len(fr) else 0.0
     scene = "Dynamic" if dyn_q >= cfg.dynamic_min_fraction else "Static"
+    return _Measures(
+        tr, flat, palette, screen, par, moving_camera, ratio, n_moving, ov, box, tex, rep, dyn_q, dominance, scene
+    )
 
-    scores: dict[str, Any] = {
-        **tr.scores,
-        "flat_fraction": flat,
-        "palette_colours": palette,
-        "blur_ratio": ratio,
-        "blur_moving_frames": n_moving,
-        "overlay_fraction": ov,
-        "camera_motion": par.motion,
-        "parallax": par.parallax,
-        "parallax_pairs": par.n_pairs,
-        "textured_fraction": tex,
-        "repetitive_fraction": rep,
-        "moving_fraction": dyn_q,
-        "dynamic_dominance": dominance,
-    }
+
+def _hard_reasons(cfg: Any, m: _Measures, source_kind: str) -> list[tuple[ReasonCode, str]]:
+    """Step 1 (REJECT_HARD): the reasons that hold, in the prompt's order."""
+    tr, cut_frames = m.tr, m.tr.cut_frames
     hard: list[tuple[ReasonCode, str]] = []
     if cut_frames and (source_kind == "video" or cfg.cut_reject_folders):
         hard.append((ReasonCode.SHOT_CUT, f"shot cuts at source frames {cut_frames}"))
     if tr.dissolves:
         spans = ", ".join(f"{a}-{b}" for a, b in tr.dissolves)
         hard.append((ReasonCode.DISSOLVE, f"dissolve (gradual transition between two shots) over frames {spans}"))
-    if screen:
+    if m.screen:
         hard.append(
-            (ReasonCode.SCREEN_RECORDING, f"screen recording / graphics ({flat:.0%} flat pixels, {palette} colours)")
+            (
+                ReasonCode.SCREEN_RECORDING,
+                f"screen recording / graphics ({m.flat:.0%} flat pixels, {m.palette} colours)",
+            )
         )
-    if n_moving >= cfg.blur_min_frames and ratio < cfg.blur_max_ratio:
-        hard.append((ReasonCode.MOTION_BLUR, f"severe motion blur (gradient ratio {ratio:.2f} along motion)"))
-    if ov >= cfg.overlay_max_fraction:
-        hard.append((ReasonCode.OVERLAY, f"static overlay covering {ov:.1%} of the frame at {box}"))
+    if m.blur_moving_frames >= cfg.blur_min_frames and m.blur_ratio < cfg.blur_max_ratio:
+        hard.append((ReasonCode.MOTION_BLUR, f"severe motion blur (gradient ratio {m.blur_ratio:.2f} along motion)"))
+    if m.overlay >= cfg.overlay_max_fraction:
+        hard.append((ReasonCode.OVERLAY, f"static overlay covering {m.overlay:.1%} of the frame at {m.box}"))
     for a, b in tr.obstructions:
         text = f"obstruction: frames {a}-{b} do not see the scene the frames around them share"
         hard.append((ReasonCode.OBSTRUCTION, text))
-    if hard:
-        return _result("REJECT_HARD", hard, scene, scores, cut_frames)
+    return hard
+
+
+def _soft_reasons(cfg: Any, m: _Measures) -> list[tuple[ReasonCode, str]]:
+    """Step 2 (REJECT_SOFT): the reasons that hold, in the prompt's order."""
+    par = m.par
     soft: list[tuple[ReasonCode, str]] = []
     if par.n_pairs == 0:
         # nothing was measured: no frame pair shares enough verified matches (SIFT fails the two Sacre-Coeur
@@ -123,7 +175,7 @@ def classify(
                 "camera motion unmeasurable: no two frames share 15 matches a fundamental matrix explains",
             )
         )
-    elif not moving_camera:
+    elif not m.moving_camera:
         soft.append((ReasonCode.STATIONARY, f"stationary camera (median motion {par.motion:.4f} of the diagonal)"))
     elif par.parallax < cfg.parallax_min:
         soft.append(
@@ -132,16 +184,14 @@ def classify(
                 f"rotation/zoom only: no parallax (homography residual {par.parallax:.4f} of the diagonal)",
             )
         )
-    if tex < cfg.texture_min_fraction:
-        soft.append((ReasonCode.TEXTURELESS, f"lack of texture ({tex:.0%} of cells textured)"))
-    if rep >= cfg.repetition_max_fraction:
-        text = f"repetitive texture ({rep:.0%} of textured cells repeat nearby: ambiguous matches)"
+    if m.textured < cfg.texture_min_fraction:
+        soft.append((ReasonCode.TEXTURELESS, f"lack of texture ({m.textured:.0%} of cells textured)"))
+    if m.repetitive >= cfg.repetition_max_fraction:
+        text = f"repetitive texture ({m.repetitive:.0%} of textured cells repeat nearby: ambiguous matches)"
         soft.append((ReasonCode.REPETITIVE_TEXTURE, text))
-    if dominance > cfg.dominance_max:
-        soft.append((ReasonCode.DYNAMIC_DOMINANCE, f"dynamic dominance ({dominance:.0%} of pixels moving)"))
-    if soft:
-        return _result("REJECT_SOFT", soft, scene, scores, cut_frames)
-    return _result("ACCEPT", [(ReasonCode.ACCEPT, "Good candidate")], scene, scores, cut_frames)
+    if m.dominance > cfg.dominance_max:
+        soft.append((ReasonCode.DYNAMIC_DOMINANCE, f"dynamic dominance ({m.dominance:.0%} of pixels moving)"))
+    return soft
 
 
 def _result(
