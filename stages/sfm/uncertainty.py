@@ -115,6 +115,37 @@ def pose_uncertainty(
     length (d(centre) = -R^T [t]x w - R^T dt). Focal values come from the intrinsics block (the principal
     point is constant and left out). A Monte Carlo run cannot see an exact null mode (a bundle adjustment
     started at the truth has no gradient along it)."""
+    cov, focal_determined = _pose_covariance(rec, refine_intrinsics, num_threads)
+    blocks = {i: cov.get_cam_cov_from_world(i) for i in rec.reg_image_ids()}
+    constant = [i for i, b in blocks.items() if b is None]
+    if len(constant) != 1:
+        raise CovarianceError(f"expected one constant reference pose, found {len(constant)}")
+    ref = constant[0]
+    min_dist = min_baseline * _median_depth(rec)
+    variance = noise_sigma(rec) ** 2
+    rotation, direction = {}, {}
+    for image_id, block in blocks.items():
+        if block is None:
+            continue
+        c = variance * np.asarray(block, dtype=np.float64)
+        rotation[image_id], d = _frame_errors(rec, image_id, ref, c, min_dist)
+        if d is not None:
+            direction[image_id] = d
+    if not refine_intrinsics:
+        focal = {}
+    elif focal_determined:
+        focal = _focal_pct(rec, cov, variance)
+    else:
+        focal = {camera_id: float("inf") for camera_id in rec.cameras}
+    return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction, focal)
+
+
+def _pose_covariance(
+    rec: pycolmap.Reconstruction, refine_intrinsics: bool, num_threads: int
+) -> tuple[pycolmap.BACovariance, bool]:
+    """The bundle adjustment's covariance of ``rec`` under the two-camera gauge (intrinsics variable when
+    ``refine_intrinsics``), and whether it has the intrinsics blocks (false: the focal length is not
+    determined). Raises :class:`CovarianceError` when not even the poses' covariance can be computed."""
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
@@ -136,48 +167,38 @@ def pose_uncertainty(
         cov = _covariance(rec, options, config, pycolmap.BACovarianceOptionsParams.POSES)
     if cov is None:
         raise CovarianceError("bundle-adjustment covariance not computable (rank-deficient problem)")
-    blocks = {i: cov.get_cam_cov_from_world(i) for i in rec.reg_image_ids()}
-    constant = [i for i, b in blocks.items() if b is None]
-    if len(constant) != 1:
-        raise CovarianceError(f"expected one constant reference pose, found {len(constant)}")
-    ref = constant[0]
+    return cov, focal_determined
+
+
+def _frame_errors(
+    rec: pycolmap.Reconstruction, image_id: int, ref: int, c: np.ndarray, min_dist: float
+) -> tuple[float, float | None]:
+    """Frame ``image_id``'s predicted RMS rotation error and translation-direction error, degrees, from its
+    pose covariance ``c`` (6 x 6 in the tangent space, or 5 x 5 for the scale-fixing frame) relative to the
+    reference frame ``ref``; the direction None when its centre lies within ``min_dist`` of the reference's."""
     ref_pose = np.asarray(rec.images[ref].cam_from_world().matrix())
     ref_centre = np.asarray(rec.images[ref].projection_center())
-    min_dist = min_baseline * _median_depth(rec)
-    variance = noise_sigma(rec) ** 2
-    rotation, direction = {}, {}
-    for image_id, block in blocks.items():
-        if block is None:
-            continue
-        c = variance * np.asarray(block, dtype=np.float64)
-        centre = np.asarray(rec.images[image_id].projection_center())
-        baseline = centre - ref_centre
-        if c.shape[0] == 5:
-            # the scale-fixing frame: COLMAP holds constant the translation coordinate along which the frame's
-            # centre lies farthest from the reference's, in the reference's camera axes
-            k = 3 + int(np.argmax(np.abs(ref_pose[:, :3] @ baseline)))
-            c = np.insert(np.insert(c, k, 0.0, axis=0), k, 0.0, axis=1)
-        c = c * np.outer(_TANGENT_SCALE, _TANGENT_SCALE)
-        rotation[image_id] = float(np.degrees(np.sqrt(max(float(np.trace(c[:3, :3])), 0.0))))
-        length = float(np.linalg.norm(baseline))
-        if length < min_dist:
-            continue
-        # centre = -R^T t; with R' = exp([w]x) R and t' = t + dt: d(centre) = -R^T [t]x w - R^T dt
-        pose = np.asarray(rec.images[image_id].cam_from_world().matrix())
-        r, t = pose[:, :3], pose[:, 3]
-        jac = -np.hstack([r.T @ _skew(t), r.T])
-        c_centre = jac @ c @ jac.T
-        u = baseline / length
-        perp = np.eye(3) - np.outer(u, u)
-        spread = float(np.trace(perp @ c_centre @ perp))
-        direction[image_id] = float(np.degrees(np.sqrt(max(spread, 0.0)) / length))
-    if not refine_intrinsics:
-        focal = {}
-    elif focal_determined:
-        focal = _focal_pct(rec, cov, variance)
-    else:
-        focal = {camera_id: float("inf") for camera_id in rec.cameras}
-    return PoseUncertainty(ref, float(np.sqrt(variance)), rotation, direction, focal)
+    centre = np.asarray(rec.images[image_id].projection_center())
+    baseline = centre - ref_centre
+    if c.shape[0] == 5:
+        # the scale-fixing frame: COLMAP holds constant the translation coordinate along which the frame's
+        # centre lies farthest from the reference's, in the reference's camera axes
+        k = 3 + int(np.argmax(np.abs(ref_pose[:, :3] @ baseline)))
+        c = np.insert(np.insert(c, k, 0.0, axis=0), k, 0.0, axis=1)
+    c = c * np.outer(_TANGENT_SCALE, _TANGENT_SCALE)
+    rotation = float(np.degrees(np.sqrt(max(float(np.trace(c[:3, :3])), 0.0))))
+    length = float(np.linalg.norm(baseline))
+    if length < min_dist:
+        return rotation, None
+    # centre = -R^T t; with R' = exp([w]x) R and t' = t + dt: d(centre) = -R^T [t]x w - R^T dt
+    pose = np.asarray(rec.images[image_id].cam_from_world().matrix())
+    r, t = pose[:, :3], pose[:, 3]
+    jac = -np.hstack([r.T @ _skew(t), r.T])
+    c_centre = jac @ c @ jac.T
+    u = baseline / length
+    perp = np.eye(3) - np.outer(u, u)
+    spread = float(np.trace(perp @ c_centre @ perp))
+    return rotation, float(np.degrees(np.sqrt(max(spread, 0.0)) / length))
 
 
 def _covariance(
