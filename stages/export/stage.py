@@ -30,9 +30,9 @@ import numpy as np
 from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import route_colmap_logs
-from stages.common.layout import SEQUENCE_LIST_FILE, write_scene
+from stages.common.layout import SEQUENCE_LIST_FILE, Scene, write_scene
 from stages.export.assemble import Assembled, assemble
-from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
+from stages.export.colmap_export import SparseExport, build_sparse, find_model_dir, write_sparse
 from stages.export.curation import FeatureConfig, rebuild_metrics, scene_record
 from stages.export.fused import FUSED_FILE, fuse_scene, write_fused
 from stages.export.layout_export import (
@@ -161,16 +161,7 @@ class ExportStage(Stage):
         cfg = self.config
         scene = got.scene
         sizes = [(im.shape[1], im.shape[0]) for im in scene.images]
-        rec, sparse_info = None, None
-        model = find_model_dir(ctx.upstream_dir("sfm") / "sparse") if cfg.write_sparse or cfg.write_ranking else None
-        if model is not None:
-            rec, sparse_info = build_sparse(
-                model, got.upstream_names, scene.image_names, scene.intrinsics, scene.cam_from_worlds, sizes
-            )
-            if cfg.write_ranking:
-                scene.ranking = covisibility_ranking(covisibility(sparse_info.tracks, len(scene)))
-        elif cfg.write_sparse or cfg.write_ranking:
-            log.info("%s: no COLMAP model from sfm; exporting without sparse/ and ranking.npy", clip.clip_id[:8])
+        rec, sparse_info = self._sparse(clip, ctx, got, sizes)
         scene.extra = {
             "clip_id": clip.clip_id,
             "source": clip.source,
@@ -183,28 +174,7 @@ class ExportStage(Stage):
             "+0.5; depth: z-depth in the scale of the translations, 0 = invalid",
         }
         scene_dir = write_scene(staged / "scene", scene, camera_dtype=np.float32)
-        if rec is not None and cfg.write_sparse:
-            write_sparse(rec, scene_dir / "sparse")
-        if cfg.write_transforms:
-            write_transforms(scene_dir, scene.image_names, sizes)
-        fused_points = None
-        if cfg.write_fused and scene.depths is not None:
-            cloud = fuse_scene(scene, cfg.fused_voxel)
-            write_fused(scene_dir / FUSED_FILE, cloud)
-            fused_points = len(cloud)
-        if cfg.write_curation:
-            status = scene_record(scene_dir, name, cfg.feature_config())["status"]
-            log.debug("%s: curation record %s", name, status)
-        staged_shards: list[Path] = []
-        if cfg.write_shards:
-            staged_shards = write_scene_shards(
-                scene_dir,
-                scene,
-                name,
-                staged / "shards",
-                max_bytes=cfg.shard_max_mb * 1e6,
-                depth_format=cfg.shard_depth_format,
-            )
+        fused_points, staged_shards = self._write_beside(scene_dir, staged, name, scene, rec, sizes)
         shard_dir = root / SHARD_DIR
         final_shards = [shard_dir / p.name for p in staged_shards]
         marker = {
@@ -239,6 +209,57 @@ class ExportStage(Stage):
                 "geometry_stage": got.geometry_stage,
             }
         )
+
+    def _sparse(
+        self, clip: ClipInput, ctx: StageContext, got: Assembled, sizes: list[tuple[int, int]]
+    ) -> tuple[Any, SparseExport | None]:
+        """The exported scene's COLMAP model (:func:`build_sparse`) and what it holds, when the settings want
+        it or the ranking and sfm has a model (None, None otherwise); sets the scene's covisibility ranking."""
+        cfg = self.config
+        scene = got.scene
+        if not (cfg.write_sparse or cfg.write_ranking):
+            return None, None
+        model = find_model_dir(ctx.upstream_dir("sfm") / "sparse")
+        if model is None:
+            log.info("%s: no COLMAP model from sfm; exporting without sparse/ and ranking.npy", clip.clip_id[:8])
+            return None, None
+        rec, sparse_info = build_sparse(
+            model, got.upstream_names, scene.image_names, scene.intrinsics, scene.cam_from_worlds, sizes
+        )
+        if cfg.write_ranking:
+            scene.ranking = covisibility_ranking(covisibility(sparse_info.tracks, len(scene)))
+        return rec, sparse_info
+
+    def _write_beside(
+        self, scene_dir: Path, staged: Path, name: str, scene: Scene, rec: Any, sizes: list[tuple[int, int]]
+    ) -> tuple[int | None, list[Path]]:
+        """What the settings add to the written scene: ``sparse/``, ``transforms.json``, the fused point cloud,
+        the curation record, and the shards under ``staged/shards``. Returns the fused cloud's points (None
+        without one) and the staged shards."""
+        cfg = self.config
+        if rec is not None and cfg.write_sparse:
+            write_sparse(rec, scene_dir / "sparse")
+        if cfg.write_transforms:
+            write_transforms(scene_dir, scene.image_names, sizes)
+        fused_points = None
+        if cfg.write_fused and scene.depths is not None:
+            cloud = fuse_scene(scene, cfg.fused_voxel)
+            write_fused(scene_dir / FUSED_FILE, cloud)
+            fused_points = len(cloud)
+        if cfg.write_curation:
+            status = scene_record(scene_dir, name, cfg.feature_config())["status"]
+            log.debug("%s: curation record %s", name, status)
+        staged_shards: list[Path] = []
+        if cfg.write_shards:
+            staged_shards = write_scene_shards(
+                scene_dir,
+                scene,
+                name,
+                staged / "shards",
+                max_bytes=cfg.shard_max_mb * 1e6,
+                depth_format=cfg.shard_depth_format,
+            )
+        return fused_points, staged_shards
 
     def _refresh_root(self, root: Path) -> None:
         """Rewrite the root's sequence list, metrics.jsonl and dataset entry. Call under the export lock."""
