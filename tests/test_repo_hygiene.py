@@ -24,8 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 300
 #: a module docstring says what the module does and its conventions in a few lines
 MODULE_DOCSTRING_MAX_LINES = 15
+#: lines of a function in stages/, ``def`` to its last line; a longer one is several steps without names
+FUNCTION_MAX_LINES = 80
 DOCSTRING_PACKAGES = ("annotate", "stages", "classifiers", "manifests", "benchmarks", "tests")
 HISTORY_SUFFIXES = (".py", ".md", ".toml")
+CONFIG_BASES = ("StageConfig", "ConfigGroup")
 #: directories a checkout may hold that are not the project's files (when git cannot list them)
 SKIP_DIRS = {".git", ".venv", "venv", "sample", "__pycache__", ".pytest_cache", ".ruff_cache", "build", "dist"}
 
@@ -105,13 +108,14 @@ def module_docstring_lines(path: Path) -> int:
 
 
 def config_field_doc_problems(path: Path, root: Path = ROOT) -> list[str]:
-    """Fields of the ``StageConfig`` subclasses in ``path`` whose doc Sphinx would not attach to them.
+    """Fields of the ``StageConfig`` and ``ConfigGroup`` subclasses in ``path`` whose doc Sphinx would not
+    attach to them.
 
     Sphinx takes a field's doc from a ``#:`` comment after the whole assignment on its last line, or else
     from the block of ``#:`` lines right above it. A ``#:`` comment inside a parenthesised value is lost,
     and ``#:`` lines under a field with a same-line doc attach to the next field instead."""
     source = path.read_text(encoding="utf-8")
-    if "StageConfig" not in source:
+    if "StageConfig" not in source and "ConfigGroup" not in source:
         return []
     lines = source.splitlines()
     doc_comments: dict[int, list[bool]] = {}  # line -> per #: comment, whether it sits inside brackets
@@ -125,7 +129,7 @@ def config_field_doc_problems(path: Path, root: Path = ROOT) -> list[str]:
             doc_comments.setdefault(tok.start[0], []).append(depth > 0)
     problems = []
     for cls in ast.walk(ast.parse(source)):
-        if not isinstance(cls, ast.ClassDef) or not any(getattr(b, "id", "") == "StageConfig" for b in cls.bases):
+        if not isinstance(cls, ast.ClassDef) or not any(getattr(b, "id", "") in CONFIG_BASES for b in cls.bases):
             continue
         for stmt in cls.body:
             if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
@@ -190,6 +194,47 @@ def test_every_stage_setting_has_its_own_doc():
         for q in config_field_doc_problems(p)
     ]
     assert not problems, "\n".join(problems)
+
+
+def long_functions(path: Path, root: Path = ROOT, max_lines: int = FUNCTION_MAX_LINES) -> list[str]:
+    """The functions and methods in ``path`` longer than ``max_lines``, ``def`` line to last line."""
+    return [
+        f"{path.relative_to(root)}:{node.lineno} {node.name}: {n} lines"
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        for n in [node.end_lineno - node.lineno + 1]
+        if n > max_lines
+    ]
+
+
+def test_no_function_in_stages_is_longer_than_a_screen():
+    stages_dir = ROOT / "stages"
+    long = [q for p in project_files() if p.suffix == ".py" and stages_dir in p.parents for q in long_functions(p)]
+    assert not long, f"functions over {FUNCTION_MAX_LINES} lines (split them into named steps):\n" + "\n".join(long)
+
+
+def test_the_function_length_check_counts_from_def_to_the_last_line(tmp_path):
+    path = tmp_path / "example.py"
+    path.write_text(
+        "@decorator\n"
+        "def five():\n"
+        "    a = 1\n"
+        "\n"
+        "    b = 2\n"
+        "    return a + b\n"
+        "\n"
+        "\n"
+        "class C:\n"
+        "    async def three(self):\n"
+        "        a = 1\n"
+        "        return a\n"
+    )
+    assert long_functions(path, root=tmp_path, max_lines=2) == [
+        "example.py:2 five: 5 lines",
+        "example.py:10 three: 3 lines",
+    ]
+    assert long_functions(path, root=tmp_path, max_lines=4) == ["example.py:2 five: 5 lines"]
+    assert long_functions(path, root=tmp_path, max_lines=5) == []
 
 
 def test_the_field_doc_check_finds_misattached_docs(tmp_path):
