@@ -122,3 +122,9 @@ def test_status_lists_stages_in_dag_order_with_codes(tmp_path, clips, capsys):
     ]
     assert [(r["code"], r["count"]) for r in status["colorstats"]["reasons"]] == [("colorstats.planted", 1)]
     assert status["summary"]["reasons"] == [] and status["summary"]["ok"] == 2
+
+
+def test_every_prefilter_reason_is_documented():
+    from stages.prefilter.reasons import REASON_CODES, ReasonCode
+
+    assert {str(c) for c in ReasonCode if c is not ReasonCode.ACCEPT} == set(REASON_CODES)

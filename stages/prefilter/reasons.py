@@ -39,6 +39,7 @@ REASON_CODES = {
     str(ReasonCode.STATIONARY): "the camera does not move (REJECT_SOFT)",
     str(ReasonCode.ROTATION_ONLY): "rotation or zoom without parallax (REJECT_SOFT)",
     str(ReasonCode.TEXTURELESS): "too few textured cells (REJECT_SOFT)",
+    str(ReasonCode.REPETITIVE_TEXTURE): "most textured cells repeat nearby: repetitive texture (REJECT_SOFT)",
     str(ReasonCode.DYNAMIC_DOMINANCE): "moving objects cover most of the frame (REJECT_SOFT)",
     str(ReasonCode.VLM_REJECT_HARD): "a VLM backend answered REJECT_HARD (its reason is the row's)",
     str(ReasonCode.VLM_REJECT_SOFT): "a VLM backend answered REJECT_SOFT (its reason is the row's)",
