@@ -187,7 +187,8 @@ def one_torch_thread():
     torch.set_num_threads(before)
 
 
-def test_cost_chunks_on_several_threads_give_the_same_bits(one_torch_thread) -> None:
+def test_threads_give_the_same_bits(one_torch_thread) -> None:
+    """Frames solved at once and a frame's cost chunks on several threads: the same bits as one thread."""
     images, ks, cams = _pair()
     vo = ViewOptions()
     sources = select_sources_cameras(cams, vo)
@@ -195,11 +196,19 @@ def test_cost_chunks_on_several_threads_give_the_same_bits(one_torch_thread) -> 
     # 256-pixel chunks: each colour of the 40 x 56 frames is 5 chunks, so 3 threads share every evaluation
     opts = PatchMatchOptions(levels=2, fine_iterations=2, geom_passes=1, chunk_pixels=256)
     one = run_patchmatch(images, ks, cams, sources, ranges, opts=opts)
-    three = run_patchmatch(images, ks, cams, sources, ranges, opts=replace(opts, workers=3))
+    both_frames = run_patchmatch(images, ks, cams, sources, ranges, opts=replace(opts, workers=3))
     for name in ("depths", "normals", "costs"):
-        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+        assert np.array_equal(getattr(one, name), getattr(both_frames, name)), name
+    # one frame to solve (and no geometric pass: its source has no depth): all three threads on its chunks
+    only_first, photometric = [sources[0], []], replace(opts, geom_passes=0)
+    one = run_patchmatch(images, ks, cams, only_first, ranges, opts=photometric)
+    chunks = run_patchmatch(images, ks, cams, only_first, ranges, opts=replace(photometric, workers=3))
+    for name in ("depths", "normals", "costs"):
+        assert np.array_equal(getattr(one, name), getattr(chunks, name)), name
     inner = _interior().numpy()
-    assert float(np.mean(np.abs(three.depths[0].reshape(-1)[inner] - Z) < 0.01 * Z)) > 0.9
+    assert float(np.mean(np.abs(both_frames.depths[0].reshape(-1)[inner] - Z) < 0.01 * Z)) > 0.9
+    assert float(np.mean(np.abs(chunks.depths[0].reshape(-1)[inner] - Z) < 0.01 * Z)) > 0.9
+    assert not chunks.depths[1].any()
 
 
 def test_masked_pixels_get_no_depth() -> None:

@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from stages.common.geometry import relative_pose, scale_intrinsics
+from stages.common.threads import thread_map
 from stages.mvs.chunks import run_chunks
 from stages.mvs.cost import (
     MAX_COST,
@@ -61,8 +62,8 @@ class PatchMatchOptions:
     max_cost_one_source: float = 0.08
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
-    #: CPU threads evaluating the cost's pixel chunks at once (eager CPU only; the results do not depend on it
-    #: on one torch intra-op thread: stages.mvs.chunks)
+    #: CPU threads (eager CPU only): frames solved at once, the rest on each frame's cost chunks; on one torch
+    #: intra-op thread the results do not depend on it (frames are independent, stages.mvs.chunks)
     workers: int = 1
     seed: int = 0  #: random seed (results are deterministic per device)
     device: str = "cpu"  #: torch device
@@ -236,18 +237,24 @@ def run_patchmatch(
     depths = torch.zeros(n, h * w, device=device)
     normals = torch.zeros(n, h * w, 3, device=device)
     costs = torch.full((n, h * w), MAX_COST, device=device)
-    for i in range(n):
-        if not sources[i]:
-            continue
+    active = [i for i in range(n) if sources[i]]
+    frame_workers, inner = _split_workers(opts, len(active), device)
+
+    def photometric(i: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
-        depths[i], normals[i], costs[i] = _photometric(i, pyr, cams, sources[i], rng, opts, device)
-        log.debug("frame %d photometric: median cost %.3f", i, float(costs[i].median()))
+        return _photometric(i, pyr, cams, sources[i], rng, inner, device)
+
+    for i, (d, nrm, c) in zip(active, thread_map(photometric, active, frame_workers), strict=True):
+        depths[i], normals[i], costs[i] = d, nrm, c
+        log.debug("frame %d photometric: median cost %.3f", i, float(c.median()))
     limits = torch.tensor(
         [[opts.max_cost if len(s) > 1 else min(opts.max_cost, opts.max_cost_one_source)] for s in sources],
         device=device,
     )
     for p in range(opts.geom_passes):
-        _geometric_pass(p, depths, normals, costs, limits, masks, pyr, cams, sources, depth_ranges, opts, device)
+        _geometric_pass(
+            p, depths, normals, costs, limits, masks, pyr, cams, sources, depth_ranges, inner, device, frame_workers
+        )
     _drop_unreliable(depths, costs, limits, masks, depth_ranges, device)
     secs = time.perf_counter() - t0
     return PatchMatchResult(
@@ -302,19 +309,20 @@ def _geometric_pass(
     depth_ranges: np.ndarray,
     opts: PatchMatchOptions,
     device: torch.device,
+    frame_workers: int = 1,
 ) -> None:
     """Geometric pass ``p``, in place on the (N, M) ``depths``, (N, M, 3) ``normals`` and (N, M) ``costs``: each
     frame swept again on the finest level, its cost adding the disagreement with its sources' depths (those
-    within their frame's cost limit in ``limits``, (N, 1), and outside the masks)."""
+    within their frame's cost limit in ``limits``, (N, 1), and outside the masks) as they were before the pass,
+    so that frames are independent and run on ``frame_workers`` threads."""
     n = len(sources)
     h, w = pyr[0].gray[0].shape
     src_depths = depths.clone()
     if masks is not None:
         src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
     src_depths[costs > limits] = 0
-    for i in range(n):
-        if not sources[i]:
-            continue
+
+    def frame(i: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
         rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
         fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
@@ -323,7 +331,21 @@ def _geometric_pass(
         depth, normal = depths[i].clone(), normals[i].clone()
         cost = fr.full_cost(depth, normal)
         fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
-        depths[i], normals[i], costs[i] = depth, normal, cost
+        return depth, normal, cost
+
+    active = [i for i in range(n) if sources[i]]
+    for i, (d, nrm, c) in zip(active, thread_map(frame, active, frame_workers), strict=True):
+        depths[i], normals[i], costs[i] = d, nrm, c
+
+
+def _split_workers(opts: PatchMatchOptions, frames: int, device: torch.device) -> tuple[int, PatchMatchOptions]:
+    """``opts.workers`` CPU threads as (frames solved at once, options whose ``workers`` evaluate each frame's
+    cost chunks): whole frames first, since a frame's propagation between cost calls runs in one thread; the
+    remainder splits each frame's chunks. One frame at a time on a GPU or with ``compile``."""
+    if device.type != "cpu" or opts.compile or opts.workers <= 1 or frames <= 1:
+        return 1, opts
+    at_once = min(opts.workers, frames)
+    return at_once, replace(opts, workers=max(1, opts.workers // at_once))
 
 
 def _drop_unreliable(
