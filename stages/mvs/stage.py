@@ -50,8 +50,8 @@ class Config(StageConfig):
 
     backend: Literal["patchmatch", "colmap"] = "patchmatch"  #: MVS implementation
     device: str = "auto"  #: patchmatch torch device: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
-    #: CPU threads of the patchmatch cost (0 = the stage's cpus resource); the local pool adds CPUs that would sit
-    #: idle, and the depths do not depend on it (stages.mvs.chunks)
+    #: CPU threads of patchmatch, whole frames first, then each frame's cost chunks (0 = the stage's cpus
+    #: resource); the local pool adds CPUs that would sit idle, and the depths do not depend on it
     threads: int = 1
     num_sources: int = 4  #: source views per frame
     levels: int = 2  #: pyramid levels (1 = full resolution only)
