@@ -5,7 +5,9 @@ filtering" and supplement "Annotation Filtering Criteria").
 Reads the deepest upstream ``scene/`` (consistency, mvs, sfm: cameras, depths, valid masks), sfm's
 ``sparse/`` COLMAP model (points, tracks), upstream manifest statistics, and the prefilter's
 ``scene_dynamics`` to choose the static or the dynamic model. Artifact: ``features.json``
-({"features": {...}, "scene_kind", "score", "accept", "failed_rules", "deciding"}).
+({"features": {...}, "scene_kind", "score", "accept", "rules", "failed_rules", "votes", "deciding"}: ``rules``
+maps each rule code to passed / failed / null (its input not reported), ``votes`` each ensemble member to its
+P(good) and whether that reaches the ensemble's threshold, empty without a model).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ log = logging.getLogger(__name__)
 class Config(StageConfig):
     """Rule thresholds (the paper's SfM heuristics) and the classifier model to apply."""
 
-    model_dir: str | None = None  #: trained model directory (annotate classifier train); None = rules only
+    model_dir: str | None = "default"  #: model directory; "default": the one shipped in the package; None = rules only
     default_dynamics: Literal["static", "dynamic"] = "static"  #: scene kind when no prefilter verdict exists
     min_registered_ratio: float = 0.995  #: reject below this share of registered frames (paper: 99.5%)
     fov_min_deg: float = 30.0  #: reject a field of view below this, degrees (the paper's plausible range)
@@ -83,6 +85,43 @@ def rule_failures(features: Mapping[str, float], cfg: Config) -> list[tuple[str,
     return out
 
 
+def scene_features(
+    upstream_dirs: Mapping[str, Path], upstream: Mapping[str, Mapping[str, Any]]
+) -> tuple[str, Path, dict[str, float]]:
+    """(scene stage, scene dir, features) of a clip's reconstruction: the deepest upstream ``scene/``
+    (:func:`~stages.quality.inputs.load_scene`), sfm's sparse model and the upstream manifest rows
+    ``upstream`` ({stage: row}). Works on any geometry stage's artifacts, also those of a clip that stage
+    rejected (its sfm model and scene are written before the checks decide)."""
+    stage, scene_path, scene = load_scene(upstream_dirs)
+    sparse = None
+    if "sfm" in upstream_dirs:
+        sparse = read_sparse(Path(upstream_dirs["sfm"]) / "sparse", scene.image_names)
+    feats = compute_features(
+        scene.cam_from_worlds,
+        scene.intrinsics,
+        points=None if sparse is None else sparse.points,
+        visibility=None if sparse is None else sparse.visibility,
+        track_lengths=None if sparse is None else sparse.track_lengths,
+        reproj_errors=None if sparse is None else sparse.errors[~np.isnan(sparse.errors)],
+        depths=scene.depths,
+        masks=scene.masks,
+        upstream=upstream_stats(upstream, len(scene)),
+    )
+    return stage, scene_path, feats
+
+
+def rule_results(features: Mapping[str, float], cfg: Config) -> dict[str, bool | None]:
+    """Each rule code -> True (passed), False (failed) or None (its input is NaN, so it was skipped)."""
+    failed = {code for code, _ in rule_failures(features, cfg)}
+    fov = features["sfm_fov_deg"] if not math.isnan(features["sfm_fov_deg"]) else features["fov_deg"]
+    inputs = {
+        "quality.registered_ratio": features["sfm_registered_ratio"],
+        "quality.fov": fov,
+        "quality.distortion_ratio": features["sfm_distortion_ratio"],
+    }
+    return {code: None if math.isnan(v) else code not in failed for code, v in inputs.items()}
+
+
 @register
 class QualityStage(Stage):
     name = "quality"
@@ -108,9 +147,9 @@ class QualityStage(Stage):
     def setup(self) -> None:
         """Load the model once per worker (raises SchemaMismatchError / ModelFormatError)."""
         if self.config.model_dir is not None and self._model is None:
-            from classifiers.io import load_model, model_fingerprint
+            from classifiers.io import load_model, model_fingerprint, resolve_model_dir
 
-            root = Path(self.config.model_dir)
+            root = resolve_model_dir(self.config.model_dir)
             self._model = load_model(root)
             self._model_id = model_fingerprint(root)
             log.info("quality model %s (%s) loaded", root, self._model_id)
@@ -119,21 +158,7 @@ class QualityStage(Stage):
         cfg = self.config
         self.setup()
         route_colmap_logs()
-        stage, scene_path, scene = load_scene(ctx.upstream_dirs)
-        sparse = None
-        if "sfm" in ctx.upstream_dirs:
-            sparse = read_sparse(Path(ctx.upstream_dirs["sfm"]) / "sparse", scene.image_names)
-        feats = compute_features(
-            scene.cam_from_worlds,
-            scene.intrinsics,
-            points=None if sparse is None else sparse.points,
-            visibility=None if sparse is None else sparse.visibility,
-            track_lengths=None if sparse is None else sparse.track_lengths,
-            reproj_errors=None if sparse is None else sparse.errors[~np.isnan(sparse.errors)],
-            depths=scene.depths,
-            masks=scene.masks,
-            upstream=upstream_stats(upstream, len(scene)),
-        )
+        stage, scene_path, feats = scene_features(ctx.upstream_dirs, upstream)
         kind = _scene_kind(upstream, cfg.default_dynamics)
         rules = rule_failures(feats, cfg)
         failed = [text for _, text in rules]
@@ -153,9 +178,12 @@ class QualityStage(Stage):
         )
         reasons = list(failed)
         deciding: list[tuple[str, float]] = []
+        votes: dict[str, dict[str, Any]] = {}
         accept = not failed
         if self._model is not None:
             score, ok, members = self._model.score(feats, kind)
+            vote_at = self._model.ensemble_for(kind).config.threshold
+            votes = {k: {"p_good": p, "good": p >= vote_at} for k, p in members.items()}
             columns.update(classifier="ensemble", model_id=self._model_id, score=score)
             columns.update({f"score_{k}": v for k, v in members.items()})
             if not ok:
@@ -172,7 +200,9 @@ class QualityStage(Stage):
             "scene_kind": kind,
             "score": columns.get("score"),
             "accept": accept,
+            "rules": rule_results(feats, cfg),
             "failed_rules": failed,
+            "votes": votes,
             "deciding": deciding,
         }
         (ctx.artifact_dir / "features.json").write_text(json.dumps(record, indent=1, allow_nan=False))
