@@ -1,5 +1,6 @@
-"""Training and evaluation of the quality ensemble: stratified k-fold cross-validation with precision,
-recall and ROC-AUC per member and for the ensemble, and the threshold that reaches a target precision.
+"""Training and evaluation of the quality ensemble: stratified k-fold cross-validation (grouped, when clips
+share a world: a group never splits across folds) with precision, recall and ROC-AUC per member and for the
+ensemble, and the threshold that reaches a target precision.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 from sklearn.metrics import precision_score, recall_score, roc_auc_score
-from sklearn.model_selection import StratifiedKFold
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
 from classifiers.ensemble import MODEL_NAMES, EnsembleConfig, QualityEnsemble, QualityModel
 from classifiers.features import FEATURE_SCHEMA
@@ -73,17 +74,31 @@ def cross_validate(
     config: EnsembleConfig | None = None,
     folds: int = 5,
     target_precision: float | None = None,
+    groups: np.ndarray | None = None,
+    operating: np.ndarray | None = None,
 ) -> CVReport:
-    """Stratified ``folds``-fold CV of the ensemble on ``x`` (n, F), ``y`` (n,) {0, 1}."""
+    """Stratified ``folds``-fold CV of the ensemble on ``x`` (n, F), ``y`` (n,) {0, 1}. ``groups`` (n,) keeps
+    each group's rows in one fold (StratifiedGroupKFold). The target-precision threshold is chosen on the
+    rows ``operating`` (n,) bool marks (those the classifier decides in use; default all)."""
     config = config or EnsembleConfig()
     y = np.asarray(y, dtype=int)
-    folds = int(min(folds, np.bincount(y, minlength=2).min()))
+    if groups is None:
+        folds = int(min(folds, np.bincount(y, minlength=2).min()))
+    else:
+        groups = np.asarray(groups)
+        per_class = [len(np.unique(groups[y == c])) for c in (0, 1)]
+        folds = int(min(folds, *per_class))
     if folds < 2:
-        raise ValueError("cross-validation needs at least two good and two bad examples")
+        raise ValueError("cross-validation needs at least two good and two bad examples (groups)")
     member = np.zeros((len(y), len(MODEL_NAMES)))
-    skf = StratifiedKFold(n_splits=folds, shuffle=True, random_state=config.seed)
+    if groups is None:
+        splits = StratifiedKFold(n_splits=folds, shuffle=True, random_state=config.seed).split(x, y)
+    else:
+        splits = StratifiedGroupKFold(n_splits=folds, shuffle=True, random_state=config.seed).split(x, y, groups)
     ens = QualityEnsemble(config)
-    for k, (tr, te) in enumerate(skf.split(x, y)):
+    for k, (tr, te) in enumerate(splits):
+        if len(np.unique(y[tr])) < 2:
+            raise ValueError(f"fold {k + 1} trains on one class only; use fewer folds")
         member[te] = QualityEnsemble(config).fit(x[tr], y[tr]).member_proba(x[te])
         log.debug("fold %d/%d done", k + 1, folds)
     report = CVReport(folds, len(y), int(y.sum()), target_precision=target_precision)
@@ -92,17 +107,20 @@ def cross_validate(
     report.oof = ens.combine(member)
     report.metrics["ensemble"] = binary_metrics(y, report.oof, ens.accept_scores(report.oof))
     if target_precision is not None:
-        report.threshold = threshold_for_precision(y, report.oof, target_precision)
+        sel = np.ones(len(y), bool) if operating is None else np.asarray(operating, bool)
+        report.threshold = threshold_for_precision(y[sel], report.oof[sel], target_precision)
     return report
 
 
 def train_model(
-    tables: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    tables: Mapping[str, tuple[np.ndarray, ...]],
     config: EnsembleConfig | None = None,
     folds: int = 5,
     target_precision: float | None = None,
 ) -> tuple[QualityModel, dict[str, CVReport]]:
-    """Cross-validate, then fit on all rows, one ensemble per scene kind in ``tables`` ({kind: (x, y)}).
+    """Cross-validate, then fit on all rows, one ensemble per scene kind in ``tables`` ({kind: (x, y)}, or
+    (x, y, groups) for grouped folds, or (x, y, groups, operating) to choose the threshold on the rows
+    ``operating`` marks; see :func:`cross_validate`).
 
     With ``target_precision`` and the "mean" rule, each kind's threshold becomes the CV threshold that
     reaches it (kept at the config's when none does). Metadata records sizes, CV figures and versions.
@@ -114,8 +132,11 @@ def train_model(
     config = config or EnsembleConfig()
     model = QualityModel(schema=FEATURE_SCHEMA)
     reports: dict[str, CVReport] = {}
-    for kind, (x, y) in tables.items():
-        report = cross_validate(x, y, config, folds, target_precision)
+    for kind, table in tables.items():
+        x, y = table[0], table[1]
+        groups = table[2] if len(table) > 2 else None
+        operating = table[3] if len(table) > 3 else None
+        report = cross_validate(x, y, config, folds, target_precision, groups=groups, operating=operating)
         cfg = config
         if report.threshold is not None and config.rule == "mean":
             cfg = dataclasses.replace(config, threshold=report.threshold)
