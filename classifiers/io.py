@@ -7,6 +7,10 @@ Layout of a model directory::
     <kind>/xgboost.ubj      XGBoost's own binary JSON (exact round trip)
     <kind>/random_forest.skops   scikit-learn forest via skops (no pickle)
     <kind>/catboost.cbm     CatBoost's own format
+    model_card.md           optional: how the model was made (corpus, counts, CV figures, operating point)
+
+A forest file is loaded only when every type its skops schema names is in :data:`TRUSTED_TYPES`.
+``"default"`` names the model shipped in the package, :data:`DEFAULT_MODEL_DIR` (:func:`resolve_model_dir`).
 
 Loading checks the stored feature schema against :data:`~classifiers.features.FEATURE_SCHEMA` and raises
 :class:`~classifiers.features.SchemaMismatchError` on any difference.
@@ -20,6 +24,7 @@ import logging
 import os
 import shutil
 import uuid
+import zipfile
 from pathlib import Path
 
 import skops.io as sio
@@ -31,13 +36,49 @@ from classifiers.features import FEATURE_SCHEMA, FeatureSchema, SchemaMismatchEr
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MODEL_FILE", "ModelFormatError", "load_model", "model_fingerprint", "save_model"]
+__all__ = [
+    "DEFAULT_MODEL_DIR",
+    "MODEL_FILE",
+    "TRUSTED_TYPES",
+    "ModelFormatError",
+    "load_model",
+    "model_fingerprint",
+    "resolve_model_dir",
+    "save_model",
+    "skops_types",
+]
 
 MODEL_FILE = "model.json"
 FORMAT = 1
 _FILES = {"xgboost": "xgboost.ubj", "random_forest": "random_forest.skops", "catboost": "catboost.cbm"}
-#: Type prefixes a random-forest skops file may contain; anything else is refused.
-_TRUSTED_PREFIXES = ("sklearn.", "numpy.", "builtins.")
+#: Every type a random-forest skops file may hold (module.name); a file naming any other is refused.
+TRUSTED_TYPES = frozenset(
+    {
+        "builtins.bool",
+        "builtins.dict",
+        "builtins.float",
+        "builtins.int",
+        "builtins.list",
+        "builtins.NoneType",
+        "builtins.str",
+        "builtins.tuple",
+        "numpy.dtype",
+        "numpy.float64",
+        "numpy.int64",
+        "numpy.intp",
+        "numpy.ndarray",
+        "sklearn.ensemble._forest.RandomForestClassifier",
+        "sklearn.tree._classes.DecisionTreeClassifier",
+        "sklearn.tree._tree.Tree",
+    }
+)
+#: The model shipped inside the package (``quality.model_dir = "default"``).
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models" / "default"
+
+
+def resolve_model_dir(name: str | Path) -> Path:
+    """``"default"`` -> :data:`DEFAULT_MODEL_DIR`; anything else is a path."""
+    return DEFAULT_MODEL_DIR if str(name) == "default" else Path(name)
 
 
 class ModelFormatError(ValueError):
@@ -47,7 +88,7 @@ class ModelFormatError(ValueError):
 def model_fingerprint(model_dir: str | Path) -> str:
     """16-hex content hash of every file of a saved model (names and bytes): two directories with the
     same fingerprint score every clip identically. Raises ModelFormatError when there is no model."""
-    root = Path(model_dir)
+    root = resolve_model_dir(model_dir)
     if not (root / MODEL_FILE).is_file():
         raise ModelFormatError(f"{root} is not a model directory (no {MODEL_FILE})")
     h = hashlib.sha256()
@@ -91,18 +132,39 @@ def save_model(model: QualityModel, out_dir: str | Path) -> Path:
     return out
 
 
+def skops_types(path: str | Path) -> set[str]:
+    """Every type (module.name) the schema of the skops file ``path`` names, at any depth."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            schema = json.loads(z.read("schema.json"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise ModelFormatError(f"{path} is not a readable skops file ({exc})") from exc
+    found: set[str] = set()
+    stack = [schema]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            if "__class__" in node:
+                found.add(f"{node.get('__module__', '')}.{node['__class__']}")
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return found
+
+
 def _load_forest(path: Path) -> object:
+    bad = sorted(skops_types(path) - TRUSTED_TYPES)
     untrusted = sio.get_untrusted_types(file=path)
-    bad = [t for t in untrusted if not t.startswith(_TRUSTED_PREFIXES)]
+    bad += sorted(set(untrusted) - TRUSTED_TYPES - set(bad))
     if bad:
-        raise ModelFormatError(f"{path} holds unexpected types {bad}; refusing to load it")
+        raise ModelFormatError(f"{path} holds types outside TRUSTED_TYPES {bad}; refusing to load it")
     return sio.load(path, trusted=untrusted)
 
 
 def load_model(model_dir: str | Path, expected: FeatureSchema = FEATURE_SCHEMA) -> QualityModel:
     """Read a model directory written by :func:`save_model`; raise :class:`SchemaMismatchError` when its
     feature schema differs from ``expected``, :class:`ModelFormatError` when files are missing."""
-    root = Path(model_dir)
+    root = resolve_model_dir(model_dir)
     try:
         meta = json.loads((root / MODEL_FILE).read_text())
     except FileNotFoundError:
