@@ -56,6 +56,40 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     lab.add_argument("--auc3-min", type=float, default=80.0, help="camera AUC@3 (percent) a good clip reaches")
     lab.add_argument("--delta-min", type=float, default=99.0, help="depth δ<1.25 (percent) a good clip reaches")
     lab.set_defaults(func=labels)
+    c = cs.add_parser(
+        "corpus",
+        help="build (or extend) the labelled corpus of real pipeline outputs on clips with ground truth",
+        description="Render synthetic clips (every preset, many seeds, frame counts, sizes, encodes) and link "
+        "frame subsets of the real cases with GT, run the pipeline up to quality on them, label each clip from "
+        "its GT (good: AUC@30, AUC@3 and delta<1.25 reach the minimums) and write OUT/corpus.parquet. "
+        "Rerunning resumes: clips in the table are kept, finished stages skipped.",
+    )
+    c.add_argument("out", type=Path, metavar="OUT")
+    c.add_argument("--per-preset", type=int, default=22, help="synthetic clips per preset (default 22)")
+    c.add_argument("--no-real", action="store_true", help="leave out the real cases")
+    c.add_argument("--shared", type=Path, default=None, help="folder of the real cases (default ../shared/data)")
+    c.add_argument("--limit", type=int, default=None, help="run at most this many new clips")
+    c.add_argument("--batch", type=int, default=12, help="clips per batch (the table is rewritten after each)")
+    c.add_argument("--workers", "-j", type=int, default=1, help="local worker processes (0: this process)")
+    c.add_argument("--perturbed", type=int, default=0, help="also add this many perturbed GT copies per clip")
+    c.add_argument("--auc30-min", type=float, default=95.0)
+    c.add_argument("--auc3-min", type=float, default=60.0)
+    c.add_argument("--delta-min", type=float, default=99.0)
+    c.set_defaults(func=corpus)
+    f = cs.add_parser(
+        "fit",
+        help="train the per-kind ensembles on a corpus table, evaluate leave-one-source-out, write the model card",
+    )
+    f.add_argument("corpus", type=Path, help="corpus.parquet (annotate classifier corpus)")
+    f.add_argument("--out", type=Path, default=None, help="model directory (default: the shipped model's)")
+    f.add_argument("--folds", type=int, default=5)
+    f.add_argument("--target-precision", type=float, default=0.98, help="out-of-fold precision the threshold reaches")
+    f.add_argument("--trees", type=int, default=200)
+    f.add_argument("--augmented", action="store_true", help="train on the perturbed copies too")
+    f.add_argument("--no-loso", action="store_true", help="skip the leave-one-source-out evaluation")
+    f.add_argument("--doc", type=Path, default=None, help="splice the leave-one-source-out table into this file")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(func=fit)
     r = cs.add_parser("review", help="a static HTML page to look at and label clips")
     add_workdir(r)
     r.add_argument("--out", required=True)
@@ -232,4 +266,111 @@ def review(args: argparse.Namespace) -> int:
         )  # fmt: skip
     out = render_review(clips, args.out)
     print(f"{len(clips)} clips -> {out}")
+    return 0
+
+
+def default_shared() -> Path:
+    """The real cases' folder: $ANNOTATE_SHARED_DATA, else ../shared/data beside the working directory."""
+    import os
+
+    return Path(os.environ.get("ANNOTATE_SHARED_DATA", Path.cwd().parent / "shared" / "data"))
+
+
+def corpus(args: argparse.Namespace) -> int:
+    from annotate.cli import CLIError
+    from annotate.qcorpus.augment import add_perturbed
+    from annotate.qcorpus.build import build_corpus
+    from annotate.qcorpus.label import LabelRule
+    from annotate.qcorpus.plan import CorpusPlan
+    from annotate.runner.driver import WorkdirLocked
+
+    try:
+        plan = CorpusPlan(per_preset=args.per_preset, real=not args.no_real)
+        rule = LabelRule(args.auc30_min, args.auc3_min, args.delta_min)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    try:
+        s = build_corpus(
+            args.out, plan, args.shared or default_shared(), workers=args.workers, batch=args.batch,
+            limit=args.limit, rule=rule,
+        )  # fmt: skip
+    except WorkdirLocked as exc:
+        raise CLIError(str(exc)) from exc
+    if args.perturbed:
+        n = add_perturbed(args.out, args.perturbed)
+        print(f"{n} perturbed copies in the table")
+    print(
+        f"corpus {args.out}: {s.rows} clips ({s.kept} kept, {s.ran} run in {s.seconds:.0f} s), "
+        f"{s.reconstructed} reconstructed and labelled, {s.bad} bad; {s.planned - s.rows} planned clips to go"
+    )
+    return 0
+
+
+def fit(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from annotate.cli import CLIError
+    from annotate.qcorpus.build import PIPELINE_TOML
+    from annotate.qcorpus.card import loso_table, model_card, splice
+    from annotate.qcorpus.fit import corpus_counts, fit_corpus
+    from annotate.qcorpus.table import read_corpus
+    from classifiers.ensemble import EnsembleConfig
+    from classifiers.features import FEATURE_SCHEMA
+    from classifiers.io import DEFAULT_MODEL_DIR, save_model
+
+    rows = read_corpus(args.corpus)
+    if not rows:
+        raise CLIError(f"{args.corpus}: no corpus table (annotate classifier corpus writes it)")
+    cfg = EnsembleConfig(n_estimators=args.trees)
+    try:
+        result = fit_corpus(rows, cfg, args.folds, args.target_precision, args.augmented, loso=not args.no_loso)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    out = args.out or DEFAULT_MODEL_DIR
+    counts = corpus_counts(rows)
+    corpus_dir = args.corpus.resolve().parent
+    build_log = corpus_dir / "build.jsonl"
+    build_seconds = (
+        sum(json.loads(line)["seconds"] for line in build_log.read_text().splitlines()) if build_log.is_file() else 0.0
+    )
+    plan = json.loads((corpus_dir / "plan.json").read_text()) if (corpus_dir / "plan.json").is_file() else {}
+    context = {
+        "command": "annotate classifier " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("fit") :])
+        if "fit" in sys.argv
+        else "annotate classifier fit",
+        "corpus": args.corpus.name,
+        "build_seconds": build_seconds,
+        "pipeline": " ".join(line for line in PIPELINE_TOML.splitlines() if line and not line.startswith("#")),
+        "rule": plan.get("label_rule", {"auc30_min": 95.0, "auc3_min": 60.0, "delta_min": 99.0}),
+        "augmented": args.augmented,
+        "schema_version": FEATURE_SCHEMA.version,
+    }
+    result.model.metadata.update(corpus=counts, loso=None if result.loso_total is None else result.loso_total.to_dict())
+    save_model(result.model, out)
+    (Path(out) / "model_card.md").write_text(model_card(result, counts, context))
+    if args.doc is not None and result.loso_total is not None:
+        heading = (
+            f"Command: `make classifier` (`{context['command']}`). Date: {result.model.metadata['created_at'][:10]}."
+        )
+        if not splice(args.doc, loso_table(result.loso, result.loso_total), heading):
+            log.warning("%s has no quality-loso markers; table not written", args.doc)
+    if args.json:
+        print(json.dumps({
+            "counts": counts,
+            "cv": {k: r.to_dict() for k, r in result.reports.items()},
+            "thresholds": {k: e.config.threshold for k, e in result.model.ensembles.items()},
+            "loso": [r.to_dict() for r in result.loso],
+            "loso_total": None if result.loso_total is None else result.loso_total.to_dict(),
+        }, default=float))  # fmt: skip
+        return 0
+    for kind, rep in result.reports.items():
+        m = rep.metrics["ensemble"]
+        print(
+            f"{kind} ({result.training[kind]} rows): {rep.n} clips ({rep.positives} good), {rep.folds}-fold grouped CV, "
+            f"ROC-AUC {_f(m['roc_auc'])}, threshold {result.model.ensembles[kind].config.threshold:.3f}"
+        )
+    if result.loso_total is not None:
+        print(loso_table(result.loso, result.loso_total))
+    print(f"model written to {out} (model_card.md beside it)")
     return 0

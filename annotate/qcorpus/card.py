@@ -1,0 +1,155 @@
+"""``model_card.md`` of a model trained on the corpus, and the leave-one-source-out table (also spliced into
+``docs/benchmarks.md`` between its markers)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from annotate.qcorpus.fit import FitResult
+from classifiers.ensemble import MODEL_NAMES
+from classifiers.holdout import SourceResult
+from classifiers.io import TRUSTED_TYPES
+
+__all__ = ["BEGIN", "END", "loso_table", "model_card", "splice"]
+
+BEGIN = "<!-- quality-loso:begin -->"
+END = "<!-- quality-loso:end -->"
+
+
+def _f(v: float | None, digits: int = 3) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def _acc(r: SourceResult) -> str:
+    a = r.extra_accuracy
+    if not r.extra:
+        return "–"
+    return f"{_f(a.get('auc3'), 1)} / {_f(a.get('auc30'), 1)} / {_f(a.get('delta125'), 1)}"
+
+
+def loso_table(results: list[SourceResult], total: SourceResult) -> str:
+    """Markdown: per held-out source, the clips that reached quality, precision / recall of "accept" with the
+    rules alone and with the ensemble, and the clips the ensemble rejects that the rules pass."""
+    head = (
+        "| held-out source | clips | good | rules: accepted | rules: precision | rules: recall | accepted | "
+        "precision | recall | ensemble rejects, rules pass (good) | their median AUC@3 / AUC@30 / δ<1.25 |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for r in [*results, total]:
+        name = "**all**" if r is total else f"`{r.source}`"
+        lines.append(
+            f"| {name} | {r.n} | {r.good} | {r.rules_accepted} | {_f(r.rules_precision)} | {_f(r.rules_recall)} | "
+            f"{r.accepted} | {_f(r.precision)} | {_f(r.recall)} | {r.extra} ({r.extra_good}) | {_acc(r)} |"
+        )
+    return head + "\n".join(lines) + "\n"
+
+
+def _cv_table(fit: FitResult) -> str:
+    lines = [
+        "| kind | trained on | clips | good | folds | member | precision | recall | ROC-AUC |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, rep in fit.reports.items():
+        for name in (*MODEL_NAMES, "ensemble"):
+            m = rep.metrics[name]
+            lines.append(
+                f"| {kind} | {fit.training.get(kind, 'own')} rows | {rep.n} | {rep.positives} | {rep.folds} | {name} | "
+                f"{_f(m['precision'])} | {_f(m['recall'])} | {_f(m['roc_auc'])} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def model_card(fit: FitResult, counts: dict[str, Any], context: dict[str, Any]) -> str:
+    """The card's Markdown. ``context``: corpus path, build seconds, pipeline settings, label rule, command."""
+    ops = []
+    for kind, ens in fit.model.ensembles.items():
+        rep = fit.reports[kind]
+        c = ens.config
+        ops.append(
+            f"- `{kind}`: mean of the three members' P(good) ≥ **{c.threshold:.3f}** (the smallest threshold whose "
+            f"out-of-fold precision on the clips the classifier decides, those that reach quality and pass its "
+            f"rules, reaches {rep.target_precision}); {c.n_estimators} trees, depth {c.max_depth}"
+        )
+    by_source = "\n".join(
+        f"| `{s}` | {v['clips']} | {v['labelled']} | {v['good']} | {v['reached_quality']} |"
+        for s, v in counts["by_source"].items()
+    )
+    stopped = ", ".join(f"{k} {v}" for k, v in sorted(counts["stopped_at"].items(), key=lambda kv: -kv[1]))
+    total = fit.loso_total
+    loso = loso_table(fit.loso, total) if total is not None else "(not run)\n"
+    kinds = counts["by_kind"]
+    return f"""# Quality model `default`
+
+The XGBoost + random forest + CatBoost ensembles (one per scene kind) that the quality stage applies by
+default (`quality.model_dir = "default"`; `"none"` keeps the rule checks only). Trained on
+{time.strftime("%Y-%m-%d", time.gmtime())} by
+
+    {context["command"]}
+
+## Corpus
+
+`annotate classifier corpus` ({context["corpus"]}): the pipeline's own outputs, run up to quality without the
+pre-filter on synthetic clips (every preset and four dynamic variants, many seeds, 8–12 frames at 160×120 to
+224×168, half of them lossy H.264) and frame subsets of the real cases with ground truth. A clip is **good**
+when its cameras reach AUC@30 ≥ {context["rule"]["auc30_min"]:g} and AUC@3 ≥ {context["rule"]["auc3_min"]:g}
+and, where the GT has depth, δ<1.25 ≥ {context["rule"]["delta_min"]:g} % on its valid pixels. Clips a
+geometry stage (sfm, mvs, consistency) rejected after reconstructing them are kept as negatives (label 0)
+with features computed from that stage's artifacts.
+
+- {counts["clips"]} clips, {counts["labelled"]} reconstructed and labelled: {counts["labelled"] - counts["bad"]} good,
+  {counts["bad"]} bad (static {kinds["static"]["good"]} good / {kinds["static"]["bad"]} bad, dynamic
+  {kinds["dynamic"]["good"]} good / {kinds["dynamic"]["bad"]} bad); {counts["reached_quality"]} reached the quality
+  stage ({counts["reached_quality_good"]} of them good). Stopped before quality: {stopped}.
+- Pipeline time of the clips: {counts["seconds"] / 3600:.1f} h of stage time; corpus build wall time
+  {context["build_seconds"] / 3600:.1f} h on the 2-core VM shared with other jobs, one worker.
+- Perturbed copies (augmentation) used: {context["augmented"]}.
+- Pipeline settings: `{context["pipeline"]}`.
+
+| source | clips | labelled | good | reached quality |
+|---|---|---|---|---|
+{by_source}
+
+## Training
+
+Grouped stratified {max((r.folds for r in fit.reports.values()), default=0)}-fold cross-validation: the clips of one
+world (one render seed, one real case) never split across folds. Out-of-fold figures at each member's 0.5 and
+the ensemble's chosen threshold:
+
+{_cv_table(fit)}
+Operating point, precision first (a mildly ambiguous clip is discarded):
+
+{chr(10).join(ops)}
+
+## Leave-one-source-out
+
+Each preset and each real case held out in turn; the model is refit on the rest (operating point by inner
+grouped CV) and the quality stage's verdict (its rules, then the ensemble) on the held-out clips that reached
+quality is scored against the GT label.
+
+{loso}
+## Files
+
+`static/` and `dynamic/`: `xgboost.ubj` (XGBoost's binary JSON), `catboost.cbm` (CatBoost's format),
+`random_forest.skops` (skops; loading refuses any type outside `classifiers.io.TRUSTED_TYPES`:
+{", ".join(f"`{t}`" for t in sorted(TRUSTED_TYPES))}). `model.json`: format, feature schema
+v{context["schema_version"]}, ensemble configs, training metadata.
+"""
+
+
+def splice(doc: Path, table: str, heading: str) -> bool:
+    """Replace the text between :data:`BEGIN` and :data:`END` in ``doc`` by ``heading`` and ``table``;
+    False when the markers are missing."""
+    text = doc.read_text()
+    if BEGIN not in text or END not in text:
+        return False
+    a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
+    doc.write_text(text[:a] + "\n" + heading + "\n\n" + table + text[b:])
+    return True
+
+
+def context_json(context: dict[str, Any]) -> str:
+    return json.dumps(context, indent=1, default=str)
