@@ -5,10 +5,11 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SAMPLE ?= sample
+CORPUS ?= corpus
 PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-fast lint format bench docs clean
+.PHONY: help install run test test-fast lint format bench docs classifier clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -44,6 +45,10 @@ bench: $(STAMP) ## print throughput / memory / accuracy figures (see benchmarks/
 
 docs: $(STAMP) ## regenerate docs/configuration.md from the stage configs
 	$(BIN)/annotate config show --markdown > docs/configuration.md
+
+classifier: $(STAMP) ## build the quality corpus (resumable; hours on 2 cores), retrain and ship the default model
+	OMP_NUM_THREADS=1 $(BIN)/annotate classifier corpus $(CORPUS) -j 1
+	OMP_NUM_THREADS=1 $(BIN)/annotate classifier fit $(CORPUS)/corpus.parquet --doc docs/benchmarks.md
 
 clean: ## remove the sample data and caches (keeps .venv)
 	rm -rf $(SAMPLE) .pytest_cache .ruff_cache
