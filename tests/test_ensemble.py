@@ -129,3 +129,33 @@ def test_threshold_for_precision():
     assert threshold_for_precision(y, s, 0.85) == pytest.approx(0.6)
     assert threshold_for_precision(y, s, 0.8) == pytest.approx(0.3)
     assert threshold_for_precision(np.zeros(3), s[:3], 0.5) is None
+
+
+def test_shipped_model_loads_only_trusted_types(tmp_path):
+    """The model in the package: both kinds, small, and its forests name no type outside TRUSTED_TYPES (what
+    skops would ask us to trust included); a forest file with another type is refused, not loaded."""
+    import shutil
+
+    import skops.io as sio
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from classifiers.io import DEFAULT_MODEL_DIR, TRUSTED_TYPES, skops_types
+
+    model = load_model("default")
+    assert set(model.ensembles) == {"static", "dynamic"}
+    assert (DEFAULT_MODEL_DIR / "model_card.md").is_file()
+    size = sum(p.stat().st_size for p in DEFAULT_MODEL_DIR.rglob("*") if p.is_file())
+    assert size < 5e6, size
+    for forest in sorted(DEFAULT_MODEL_DIR.glob("*/random_forest.skops")):
+        assert skops_types(forest) <= TRUSTED_TYPES
+        assert set(sio.get_untrusted_types(file=forest)) <= TRUSTED_TYPES
+    copy = shutil.copytree(DEFAULT_MODEL_DIR, tmp_path / "model")
+    rng = np.random.default_rng(0)
+    other = make_pipeline(StandardScaler(), RandomForestClassifier(n_estimators=2)).fit(
+        rng.random((20, 3)), np.arange(20) % 2
+    )
+    sio.dump(other, copy / "static" / "random_forest.skops")
+    with pytest.raises(ModelFormatError, match=r"sklearn\.pipeline\.Pipeline"):
+        load_model(copy)

@@ -23,7 +23,10 @@ from stages.common.geometry import project, unproject_depth
 from stages.common.layout import Scene, write_scene
 from stages.quality.stage import Config, QualityStage
 
+REASON_CODES_RULES = ("quality.registered_ratio", "quality.fov", "quality.distortion_ratio")
+
 CLIP = ClipInput(clip_id="c0", source="videos/orbit.mp4")
+RULES_ONLY = Config(model_dir=None)
 SFM_ROW = {
     "registered_ratio": 1.0,
     "fov_deg": 65.0,
@@ -98,7 +101,7 @@ def perturbed(scene: Scene, p: Perturbation) -> Scene:
 def test_rules_only_features_from_every_artifact(gt, tmp_path):
     dirs = make_upstream(tmp_path, gt)
     ups = {"sfm": SFM_ROW, "consistency": {"valid_fraction": 0.9}, "prefilter": {"scene_dynamics": "Static"}}
-    res, art = run(QualityStage(), tmp_path, dirs, ups)
+    res, art = run(QualityStage(RULES_ONLY), tmp_path, dirs, ups)
     assert res.status is Status.OK, res.reason
     c = res.columns
     assert set(QUALITY_FEATURES) <= set(c) and set(c) <= set(QUALITY.names)
@@ -116,18 +119,21 @@ def test_rules_only_features_from_every_artifact(gt, tmp_path):
     assert c["depth_reproj_relerr"] < 0.01 and c["fov_deg"] == pytest.approx(65.0, abs=0.5)
     saved = json.loads((art / "features.json").read_text())
     assert saved["accept"] is True and set(saved["features"]) == set(QUALITY_FEATURES)
-    again, _ = run(QualityStage(), tmp_path, dirs, ups)  # deterministic: a rerun gives the same row
+    assert saved["votes"] == {} and saved["rules"] == dict.fromkeys(REASON_CODES_RULES, True)
+    again, _ = run(QualityStage(RULES_ONLY), tmp_path, dirs, ups)  # deterministic: a rerun gives the same row
     assert again.columns == c
 
 
 def test_without_sparse_or_depth_features_are_null(gt, tmp_path):
     cams = Scene(list(gt.image_names), gt.cam_from_worlds, gt.intrinsics)
     write_scene(tmp_path / "sfm" / "scene", cams)
-    res, _ = run(QualityStage(), tmp_path, {"sfm": tmp_path / "sfm"}, {"sfm": {}})
+    res, art = run(QualityStage(RULES_ONLY), tmp_path, {"sfm": tmp_path / "sfm"}, {"sfm": {}})
     assert res.status is Status.OK
     for name in ("n_points", "parallax_median_deg", "depth_completeness", "sfm_registered_ratio"):
         assert res.columns[name] is None, name
     assert not math.isnan(res.columns["smooth_trans"])
+    # a rule whose input upstream did not report is skipped, not passed
+    assert json.loads((art / "features.json").read_text())["rules"]["quality.registered_ratio"] is None
 
 
 @pytest.mark.parametrize(
@@ -140,9 +146,10 @@ def test_without_sparse_or_depth_features_are_null(gt, tmp_path):
 )
 def test_paper_rule_checks_reject(gt, tmp_path, row, needle, code):
     dirs = make_upstream(tmp_path, gt, sparse=False)
-    res, _ = run(QualityStage(), tmp_path, dirs, {"sfm": {**SFM_ROW, **row}})
+    res, art = run(QualityStage(RULES_ONLY), tmp_path, dirs, {"sfm": {**SFM_ROW, **row}})
     assert res.status is Status.REJECTED and needle in res.reason and res.reason_code == code
     assert res.columns["accept"] is False and needle in res.columns["failed_rules"]
+    assert json.loads((art / "features.json").read_text())["rules"][code] is False
 
 
 @pytest.fixture(scope="module")
@@ -170,6 +177,26 @@ def test_model_accepts_clean_and_rejects_jittered(gt, tmp_path, model_dir):
     assert bad.reason.count("=") >= 1  # names at least one deciding feature with its value
 
 
+def test_the_shipped_model_runs_by_default_and_votes(gt, tmp_path):
+    """Config() applies the model shipped in the package: features.json holds one vote per member beside the
+    rule results, the score is the members' mean, and a clean reconstruction outscores a jittered copy."""
+    from classifiers.io import DEFAULT_MODEL_DIR, model_fingerprint
+
+    assert Config().model_dir == "default"
+    stage = QualityStage()
+    ups = {"sfm": SFM_ROW, "consistency": {"valid_fraction": 0.3}}
+    good, art = run(stage, tmp_path / "a", make_upstream(tmp_path / "a", gt), ups)
+    assert good.columns["classifier"] == "ensemble" and good.columns["model_id"] == model_fingerprint(DEFAULT_MODEL_DIR)
+    saved = json.loads((art / "features.json").read_text())
+    assert list(saved["votes"]) == ["xgboost", "random_forest", "catboost"]
+    probs = [v["p_good"] for v in saved["votes"].values()]
+    assert all(0.0 <= p <= 1.0 for p in probs) and saved["score"] == pytest.approx(np.mean(probs))
+    assert saved["rules"] == dict.fromkeys(REASON_CODES_RULES, True)
+    jittered = perturbed(gt, Perturbation(rot_noise_deg=3.0, trans_noise=0.8, depth_noise=0.2))
+    bad, _ = run(stage, tmp_path / "b", make_upstream(tmp_path / "b", jittered), ups)
+    assert bad.columns["score"] < good.columns["score"]
+
+
 def test_dynamic_clip_needs_a_dynamic_model(gt, tmp_path, model_dir):
     stage = QualityStage(Config(model_dir=str(model_dir)))
     dirs = make_upstream(tmp_path, gt, sparse=False)
@@ -184,7 +211,7 @@ def test_missing_scene_is_a_typed_error(tmp_path):
 
     (tmp_path / "sfm").mkdir()
     with pytest.raises(QualityInputError):
-        run(QualityStage(), tmp_path, {"sfm": tmp_path / "sfm"}, {})
+        run(QualityStage(RULES_ONLY), tmp_path, {"sfm": tmp_path / "sfm"}, {})
 
 
 def test_retraining_into_the_same_model_dir_changes_the_config_hash(model_dir, tmp_path):
