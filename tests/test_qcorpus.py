@@ -108,7 +108,10 @@ def _table_rows(n: int = 80, seed: int = 0) -> list[dict]:
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(n):
-        f = {name: float(v) for name, v in zip(FEATURE_SCHEMA.names, rng.normal(size=len(FEATURE_SCHEMA.names)), strict=True)}
+        f = {
+            name: float(v)
+            for name, v in zip(FEATURE_SCHEMA.names, rng.normal(size=len(FEATURE_SCHEMA.names)), strict=True)
+        }
         f["parallax_median_deg"] = float(rng.uniform(0, 10))
         good = f["parallax_median_deg"] > 5
         rows.append({
