@@ -4,7 +4,7 @@ evaluation of the quality stage's verdict (rule checks and ensemble together) ag
 Arrays are row-aligned over n corpus clips: ``x`` (n, F) features in FEATURE_SCHEMA order; ``y`` (n,) {0, 1};
 ``kinds``, ``sources`` and ``groups`` (n,) str; ``reached`` (n,) bool, the clip reached the quality stage;
 ``rules`` (n,) bool, the quality stage's rule checks passed (False where it did not run); ``accuracy``
-{"auc3", "auc30", "delta125"} (n,) float GT accuracy, NaN where unknown.
+{"auc3", "auc30", "delta125"} (n,) float GT accuracy, NaN where unknown; ``variants`` (n,) str or None.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ class LabelledSet:
     reached: np.ndarray
     rules: np.ndarray
     accuracy: Mapping[str, np.ndarray] = field(default_factory=dict)
+    variants: np.ndarray | None = None  #: (n,) str, the pipeline settings a clip ran with (None: one kind)
 
     def __len__(self) -> int:
         return len(self.y)
@@ -46,7 +47,7 @@ class LabelledSet:
     def subset(self, m: np.ndarray) -> LabelledSet:
         return LabelledSet(
             self.x[m], self.y[m], self.kinds[m], self.sources[m], self.groups[m], self.reached[m], self.rules[m],
-            {k: v[m] for k, v in self.accuracy.items()},
+            {k: v[m] for k, v in self.accuracy.items()}, None if self.variants is None else self.variants[m],
         )  # fmt: skip
 
 
@@ -148,9 +149,12 @@ def verdicts(model: QualityModel, data: LabelledSet) -> np.ndarray:
     return out
 
 
-def score_source(source: str, data: LabelledSet, ensemble_ok: np.ndarray) -> SourceResult:
-    """The verdict figures of ``data``'s rows that reached quality, given the ensemble's verdicts."""
-    m = data.reached
+def score_source(
+    source: str, data: LabelledSet, ensemble_ok: np.ndarray, scored: np.ndarray | None = None
+) -> SourceResult:
+    """The verdict figures of ``data``'s rows ``scored`` marks (default: those that reached quality), given the
+    ensemble's verdicts."""
+    m = data.reached if scored is None else np.asarray(scored, bool)
     y, rules, ok = data.y[m].astype(bool), data.rules[m], ensemble_ok[m]
     accept = rules & ok
     extra = rules & ~ok
@@ -167,20 +171,24 @@ def leave_one_source_out(
     config: EnsembleConfig | None = None,
     folds: int = 5,
     target_precision: float | None = None,
-    holdout: Mapping[str, str] | None = None,
-) -> tuple[list[SourceResult], SourceResult]:
-    """For each source in turn (or each held-out unit, ``holdout`` mapping source -> unit, e.g. every real
-    case to "real"), fit on every other row (operating point chosen by inner grouped CV) and score the
-    held-out source's clips that reached quality. Returns the per-source results and their sum."""
-    unit = np.array([(holdout or {}).get(str(s), str(s)) for s in data.sources])
-    results = []
-    total = SourceResult("all")
-    for u in sorted(set(unit[data.reached].tolist())):
-        test = unit == u
+    populations: Mapping[str, np.ndarray] | None = None,
+) -> dict[str, tuple[list[SourceResult], SourceResult]]:
+    """For each source in turn, fit on every other row (operating point by inner grouped CV) and score the
+    held-out source's rows of each population ({name: (n,) bool}; default {"reached": data.reached}).
+    Returns {population: (per-source results of the sources it has rows of, their sum)}."""
+    populations = {"reached": data.reached} if populations is None else dict(populations)
+    out: dict[str, tuple[list[SourceResult], SourceResult]] = {k: ([], SourceResult("all")) for k in populations}
+    scored_any = np.any(np.stack(list(populations.values())), axis=0)
+    for source in sorted(set(data.sources[scored_any].tolist())):
+        test = data.sources == source
         model, _, _ = fit_kinds(data.subset(~test), config, folds, target_precision)
         held = data.subset(test)
-        r = score_source(u, held, verdicts(model, held))
-        log.info("held out %s: %s", u, r.to_dict())
-        results.append(r)
-        total.add(r)
-    return results, total
+        ok = verdicts(model, held)
+        for name, mask in populations.items():
+            if not mask[test].any():
+                continue
+            r = score_source(source, held, ok, mask[test])
+            log.info("held out %s (%s): %s", source, name, r.to_dict())
+            out[name][0].append(r)
+            out[name][1].add(r)
+    return out

@@ -80,8 +80,13 @@ def test_score_source_counts_rules_and_ensemble():
 
 def test_leave_one_source_out_precision():
     data = labelled(n_per_source=40, sources=3)
-    results, total = leave_one_source_out(data, CONFIG, folds=3, target_precision=0.95)
+    half = np.arange(len(data)) % 2 == 0
+    pops = {"all": np.ones(len(data), bool), "even": half & (data.sources != "s2")}
+    out = leave_one_source_out(data, CONFIG, folds=3, target_precision=0.95, populations=pops)
+    results, total = out["all"]
     assert [r.source for r in results] == ["s0", "s1", "s2"]
     assert total.n == len(data) == sum(r.n for r in results)
     assert total.accepted == sum(r.accepted for r in results)
     assert total.precision > 0.85 and total.recall > 0.5
+    even, even_total = out["even"]
+    assert [r.source for r in even] == ["s0", "s1"] and even_total.n == 40

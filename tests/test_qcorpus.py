@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from annotate.evaluation.evaluate import ClipMetrics
-from annotate.qcorpus.build import build_corpus
+from annotate.qcorpus.build import build_corpus, lenient_candidate
 from annotate.qcorpus.inputs import materialise
 from annotate.qcorpus.label import LabelRule
 from annotate.qcorpus.plan import REAL_CASES, CorpusPlan, corpus_presets, plan_items
@@ -76,13 +76,21 @@ def test_real_inputs_link_frames_calibration_and_gt(shared_data, tmp_path):
 @pytest.mark.slow
 def test_build_runs_the_pipeline_labels_and_resumes(tmp_path):
     """Two small synthetic clips through ingest..quality: one row each with where it stopped, GT accuracy and
-    a label consistent with the rule; a rerun plans nothing new and keeps the table."""
+    a label consistent with the rule; the clip a check stopped runs again in the lenient variant; a rerun runs
+    nothing and keeps the table."""
     plan = CorpusPlan(per_preset=1, presets=("static-orbit", "rotation-only"), real=False, sizes=((128, 96),))
     lines = []
-    s = build_corpus(tmp_path, plan, tmp_path, workers=0, batch=1, report=lines.append)
-    assert s.ran == 2 and s.rows == 2 and len(lines) == 2
-    rows = {r["name"]: r for r in read_corpus(tmp_path / "corpus.parquet")}
-    assert set(rows) == {"static-orbit-000", "rotation-only-000"}
+    s = build_corpus(tmp_path, plan, tmp_path, workers=0, batch=2, report=lines.append)
+    rows = {(r["name"], r["variant"]): r for r in read_corpus(tmp_path / "corpus.parquet")}
+    default = {n for n, v in rows if v == "default"}
+    assert default == {"static-orbit-000", "rotation-only-000"} and s.clips == 2
+    # rotation only: sfm's homography check stops it before mapping, so it has no features by default
+    rot = rows[("rotation-only-000", "default")]
+    assert rot["stage"] == "sfm" and rot["status"] == "rejected" and rot["has_features"] is False
+    lenient = {n for n, v in rows if v == "lenient"}
+    assert "rotation-only-000" in lenient and lenient <= default
+    assert lenient == {n for (n, v), r in rows.items() if v == "default" and lenient_candidate(r)}
+    assert s.ran == s.rows == len(rows) and len(lines) == 2
     rule = LabelRule()
     for r in rows.values():
         assert r["clip_id"] and r["stage"] in ("ingest", "masks", "matches", "sfm", "mvs", "consistency", "quality")
@@ -90,17 +98,17 @@ def test_build_runs_the_pipeline_labels_and_resumes(tmp_path):
         if r["auc30"] is not None:
             assert 0.0 <= r["auc3"] <= r["auc30"] <= 100.0
         if r["has_features"]:
-            assert r["n_frames"] == r["n_frames"] and not math.isnan(r["n_points"])
+            assert not math.isnan(r["n_points"])
             good = rule.good(_metrics(r["auc3"], r["auc30"], r["delta125"]))
             assert r["gt_good"] is good
             assert r["label"] == (int(good) if r["stage"] == "quality" else 0)
         else:
             assert r["label"] is None
-    # rotation only: sfm's homography check stops it before mapping, so it has no features
-    assert rows["rotation-only-000"]["stage"] == "sfm" and rows["rotation-only-000"]["has_features"] is False
-    again = build_corpus(tmp_path, plan, tmp_path, workers=0, batch=1, report=lines.append)
-    assert again.ran == 0 and again.kept == 2 and len(lines) == 2
-    assert {r["name"]: r for r in read_corpus(tmp_path / "corpus.parquet")}.keys() == rows.keys()
+    # the lenient variant maps the pure rotation: the clip gets a reconstruction, far from its GT
+    assert rows[("rotation-only-000", "lenient")]["stage"] != "ingest"
+    again = build_corpus(tmp_path, plan, tmp_path, workers=0, batch=2, report=lines.append)
+    assert again.ran == 0 and again.kept == len(rows) and len(lines) == 2
+    assert {(r["name"], r["variant"]) for r in read_corpus(tmp_path / "corpus.parquet")} == set(rows)
 
 
 def _table_rows(n: int = 80, seed: int = 0) -> list[dict]:
@@ -116,7 +124,8 @@ def _table_rows(n: int = 80, seed: int = 0) -> list[dict]:
         good = f["parallax_median_deg"] > 5
         rows.append({
             "name": f"c{i}", "source": f"s{i % 2}", "group": f"g{i // 2}", "kind": "static" if i % 3 else "dynamic",
-            "seed": i, "n_frames": 10, "width": 64, "height": 48, "crf": 0, "augmented": False, "clip_id": f"id{i}",
+            "seed": i, "n_frames": 10, "width": 64, "height": 48, "crf": 0, "augmented": False, "variant": "default",
+            "clip_id": f"id{i}",
             "stage": "quality" if i % 5 else "sfm", "status": "ok", "has_features": True, "rules_accept": True,
             "auc3": 80.0 if good else 20.0, "auc30": 98.0, "delta125": None, "gt_good": good,
             "label": int(good) if i % 5 else 0, "seconds": 1.0, **f,
@@ -135,9 +144,10 @@ def test_fit_cli_writes_model_card_and_table(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, check=True)
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     rows = _table_rows()
-    assert summary["counts"]["clips"] == 80 and summary["counts"]["bad"] == sum(r["label"] == 0 for r in rows)
-    assert [r["source"] for r in summary["loso"]] == ["s0", "s1"]
-    total = summary["loso_total"]
+    assert summary["counts"]["clips"] == 80 and summary["counts"]["all"]["bad"] == sum(r["label"] == 0 for r in rows)
+    assert list(summary["loso"]) == ["default"]  # a table of one variant
+    assert [r["source"] for r in summary["loso"]["default"]["sources"]] == ["s0", "s1"]
+    total = summary["loso"]["default"]["total"]
     assert total["n"] == 64 and total["precision"] > 0.85 and total["recall"] > 0.5
     model = load_model(out)
     assert set(model.ensembles) == {"static", "dynamic"}

@@ -72,6 +72,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--batch", type=int, default=12, help="clips per batch (the table is rewritten after each)")
     c.add_argument("--workers", "-j", type=int, default=1, help="local worker processes (0: this process)")
     c.add_argument("--perturbed", type=int, default=0, help="also add this many perturbed GT copies per clip")
+    c.add_argument("--default-only", action="store_true", help="run the default variant only (not the lenient one)")
     c.add_argument("--auc30-min", type=float, default=95.0)
     c.add_argument("--auc3-min", type=float, default=60.0)
     c.add_argument("--delta-min", type=float, default=99.0)
@@ -285,7 +286,8 @@ def corpus(args: argparse.Namespace) -> int:
     from annotate.runner.driver import WorkdirLocked
 
     try:
-        plan = CorpusPlan(per_preset=args.per_preset, real=not args.no_real)
+        variants = ("default",) if args.default_only else ("default", "lenient")
+        plan = CorpusPlan(per_preset=args.per_preset, real=not args.no_real, variants=variants)
         rule = LabelRule(args.auc30_min, args.auc3_min, args.delta_min)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
@@ -300,8 +302,8 @@ def corpus(args: argparse.Namespace) -> int:
         n = add_perturbed(args.out, args.perturbed)
         print(f"{n} perturbed copies in the table")
     print(
-        f"corpus {args.out}: {s.rows} clips ({s.kept} kept, {s.ran} run in {s.seconds:.0f} s), "
-        f"{s.reconstructed} reconstructed and labelled, {s.bad} bad; {s.planned - s.rows} planned clips to go"
+        f"corpus {args.out}: {s.clips} of {s.planned} planned clips; {s.rows} rows over the variants ({s.kept} kept, "
+        f"{s.ran} run in {s.seconds:.0f} s), {s.reconstructed} reconstructed and labelled, {s.bad} bad"
     )
     return 0
 
@@ -311,8 +313,8 @@ def fit(args: argparse.Namespace) -> int:
     import sys
 
     from annotate.cli import CLIError
-    from annotate.qcorpus.build import PIPELINE_TOML
-    from annotate.qcorpus.card import loso_table, model_card, splice
+    from annotate.qcorpus.build import LENIENT_TOML, PIPELINE_TOML
+    from annotate.qcorpus.card import loso_tables, model_card, splice
     from annotate.qcorpus.fit import corpus_counts, fit_corpus
     from annotate.qcorpus.table import read_corpus
     from classifiers.ensemble import EnsembleConfig
@@ -342,26 +344,27 @@ def fit(args: argparse.Namespace) -> int:
         "corpus": args.corpus.name,
         "build_seconds": build_seconds,
         "pipeline": " ".join(line for line in PIPELINE_TOML.splitlines() if line and not line.startswith("#")),
+        "lenient": " ".join(line for line in LENIENT_TOML[len(PIPELINE_TOML) :].splitlines() if line),
         "rule": plan.get("label_rule", {"auc30_min": 95.0, "auc3_min": 60.0, "delta_min": 99.0}),
         "augmented": args.augmented,
         "schema_version": FEATURE_SCHEMA.version,
     }
-    result.model.metadata.update(corpus=counts, loso=None if result.loso_total is None else result.loso_total.to_dict())
+    loso = {pop: {"sources": [r.to_dict() for r in rs], "total": t.to_dict()} for pop, (rs, t) in result.loso.items()}
+    result.model.metadata.update(corpus=counts, loso={pop: v["total"] for pop, v in loso.items()})
     save_model(result.model, out)
     (Path(out) / "model_card.md").write_text(model_card(result, counts, context))
-    if args.doc is not None and result.loso_total is not None:
+    if args.doc is not None and result.loso:
         heading = (
             f"Command: `make classifier` (`{context['command']}`). Date: {result.model.metadata['created_at'][:10]}."
         )
-        if not splice(args.doc, loso_table(result.loso, result.loso_total), heading):
+        if not splice(args.doc, loso_tables(result), heading):
             log.warning("%s has no quality-loso markers; table not written", args.doc)
     if args.json:
         print(json.dumps({
             "counts": counts,
             "cv": {k: r.to_dict() for k, r in result.reports.items()},
             "thresholds": {k: e.config.threshold for k, e in result.model.ensembles.items()},
-            "loso": [r.to_dict() for r in result.loso],
-            "loso_total": None if result.loso_total is None else result.loso_total.to_dict(),
+            "loso": loso,
         }, default=float))  # fmt: skip
         return 0
     for kind, rep in result.reports.items():
@@ -370,7 +373,7 @@ def fit(args: argparse.Namespace) -> int:
             f"{kind} ({result.training[kind]} rows): {rep.n} clips ({rep.positives} good), {rep.folds}-fold grouped CV, "
             f"ROC-AUC {_f(m['roc_auc'])}, threshold {result.model.ensembles[kind].config.threshold:.3f}"
         )
-    if result.loso_total is not None:
-        print(loso_table(result.loso, result.loso_total))
+    if result.loso:
+        print(loso_tables(result))
     print(f"model written to {out} (model_card.md beside it)")
     return 0

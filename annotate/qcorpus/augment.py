@@ -23,7 +23,7 @@ def add_perturbed(out: str | Path, per_clip: int, seed: int = 0) -> int:
     out = Path(out)
     rows = [r for r in read_corpus(out / CORPUS_FILE) if not r["augmented"]]
     extra = []
-    for k, r in enumerate(rows):
+    for k, r in enumerate(r for r in rows if r["variant"] == "default"):
         gt_dir = out / "gt" / r["name"]
         if not (gt_dir / "cam_from_worlds.npy").is_file():
             continue
@@ -38,7 +38,10 @@ def add_perturbed(out: str | Path, per_clip: int, seed: int = 0) -> int:
         for i in range(per_clip):
             extra.append(
                 {
-                    **{f: r[f] for f in ("source", "group", "kind", "seed", "n_frames", "width", "height", "crf")},
+                    **{
+                        f: r[f]
+                        for f in ("source", "group", "kind", "seed", "n_frames", "width", "height", "crf", "variant")
+                    },
                     "name": c.names[i],
                     "augmented": True,
                     "has_features": True,

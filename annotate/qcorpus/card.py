@@ -13,7 +13,7 @@ from classifiers.ensemble import MODEL_NAMES
 from classifiers.holdout import SourceResult
 from classifiers.io import TRUSTED_TYPES
 
-__all__ = ["BEGIN", "END", "loso_table", "model_card", "splice"]
+__all__ = ["BEGIN", "END", "loso_table", "loso_tables", "model_card", "splice"]
 
 BEGIN = "<!-- quality-loso:begin -->"
 END = "<!-- quality-loso:end -->"
@@ -48,6 +48,21 @@ def loso_table(results: list[SourceResult], total: SourceResult) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+#: population -> what its table shows
+POPULATION_TITLES = {
+    "default": "Clips that reached quality with the stages' checks as shipped (the stage's real inputs)",
+    "lenient": "Clips that reached quality only with sfm's and consistency's checks off (lenient variant)",
+}
+
+
+def loso_tables(fit: FitResult) -> str:
+    """One leave-one-source-out table per population, each under its title."""
+    parts = []
+    for pop, (results, total) in fit.loso.items():
+        parts.append(f"{POPULATION_TITLES.get(pop, pop)}:\n\n{loso_table(results, total)}")
+    return "\n".join(parts)
+
+
 def _cv_table(fit: FitResult) -> str:
     lines = [
         "| kind | trained on | clips | good | folds | member | precision | recall | ROC-AUC |",
@@ -78,10 +93,19 @@ def model_card(fit: FitResult, counts: dict[str, Any], context: dict[str, Any]) 
         f"| `{s}` | {v['clips']} | {v['labelled']} | {v['good']} | {v['reached_quality']} |"
         for s, v in counts["by_source"].items()
     )
-    stopped = ", ".join(f"{k} {v}" for k, v in sorted(counts["stopped_at"].items(), key=lambda kv: -kv[1]))
-    total = fit.loso_total
-    loso = loso_table(fit.loso, total) if total is not None else "(not run)\n"
-    kinds = counts["by_kind"]
+    loso = loso_tables(fit) or "(not run)\n"
+    lines = []
+    for variant, c in counts["variants"].items():
+        k = c["by_kind"]
+        stopped = ", ".join(f"{st} {n}" for st, n in sorted(c["stopped_at"].items(), key=lambda kv: -kv[1])) or "none"
+        lines.append(
+            f"- `{variant}` variant: {c['rows']} clips, {c['labelled']} reconstructed and labelled: "
+            f"{c['labelled'] - c['bad']} good, {c['bad']} bad (static {k['static']['good']} / {k['static']['bad']}, "
+            f"dynamic {k['dynamic']['good']} / {k['dynamic']['bad']}); {c['reached_quality']} reached the quality stage "
+            f"({c['reached_quality_good']} of them good); stopped before quality: {stopped}."
+        )
+    a = counts["all"]
+    variants = "\n".join(lines)
     return f"""# Quality model `default`
 
 The XGBoost + random forest + CatBoost ensembles (one per scene kind) that the quality stage applies by
@@ -98,16 +122,17 @@ pre-filter on synthetic clips (every preset and four dynamic variants, many seed
 when its cameras reach AUC@30 ≥ {context["rule"]["auc30_min"]:g} and AUC@3 ≥ {context["rule"]["auc3_min"]:g}
 and, where the GT has depth, δ<1.25 ≥ {context["rule"]["delta_min"]:g} % on its valid pixels. Clips a
 geometry stage (sfm, mvs, consistency) rejected after reconstructing them are kept as negatives (label 0)
-with features computed from that stage's artifacts.
+with features computed from that stage's artifacts. Every clip runs with the stages' checks as shipped
+(`default`); the clips a check stopped run again with sfm's checks and consistency's valid-pixel floor off
+(`lenient`), which gives the quality stage bad reconstructions with dense depth to learn from.
 
-- {counts["clips"]} clips, {counts["labelled"]} reconstructed and labelled: {counts["labelled"] - counts["bad"]} good,
-  {counts["bad"]} bad (static {kinds["static"]["good"]} good / {kinds["static"]["bad"]} bad, dynamic
-  {kinds["dynamic"]["good"]} good / {kinds["dynamic"]["bad"]} bad); {counts["reached_quality"]} reached the quality
-  stage ({counts["reached_quality_good"]} of them good). Stopped before quality: {stopped}.
+- {counts["clips"]} clips; {a["rows"]} rows over the variants, {a["labelled"]} reconstructed and labelled
+  ({a["labelled"] - a["bad"]} good, {a["bad"]} bad).
+{variants}
 - Pipeline time of the clips: {counts["seconds"] / 3600:.1f} h of stage time; corpus build wall time
   {context["build_seconds"] / 3600:.1f} h on the 2-core VM shared with other jobs, one worker.
 - Perturbed copies (augmentation) used: {context["augmented"]}.
-- Pipeline settings: `{context["pipeline"]}`.
+- Pipeline settings (`default`): `{context["pipeline"]}`; `lenient` adds `{context["lenient"]}`.
 
 | source | clips | labelled | good | reached quality |
 |---|---|---|---|---|
@@ -128,7 +153,8 @@ Operating point, precision first (a mildly ambiguous clip is discarded):
 
 Each preset and each real case held out in turn; the model is refit on the rest (operating point by inner
 grouped CV) and the quality stage's verdict (its rules, then the ensemble) on the held-out clips that reached
-quality is scored against the GT label.
+quality is scored against the GT label. "Rules" is the stage without a model; the last two columns are the
+clips the ensemble rejects that the rules pass (how many of them are good) and their median GT accuracy.
 
 {loso}
 ## Files

@@ -44,20 +44,18 @@ def labelled_set(rows: list[dict[str, Any]], augmented: bool = False) -> Labelle
         reached=np.array([r.get("stage") == "quality" and not r["augmented"] for r in use]),
         rules=col("rules_accept", False).astype(bool),
         accuracy=acc,
+        variants=col("variant", "default"),
     )
 
 
-def corpus_counts(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Clips by kind and label, by where they stopped, and by source (pipeline rows only)."""
-    real = [r for r in rows if not r["augmented"]]
-    lab = [r for r in real if r.get("label") is not None]
+def _counts(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    lab = [r for r in rows if r.get("label") is not None]
     return {
-        "clips": len(real),
+        "rows": len(rows),
         "labelled": len(lab),
         "bad": sum(r["label"] == 0 for r in lab),
         "reached_quality": sum(r.get("stage") == "quality" for r in lab),
         "reached_quality_good": sum(r.get("stage") == "quality" and r["label"] == 1 for r in lab),
-        "augmented": len(rows) - len(real),
         "by_kind": {
             k: {
                 "good": sum(r["label"] == 1 for r in lab if r["kind"] == k),
@@ -65,10 +63,24 @@ def corpus_counts(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
             for k in ("static", "dynamic")
         },
-        "stopped_at": dict(Counter(str(r.get("stage")) for r in real if r.get("stage") != "quality")),
+        "stopped_at": dict(Counter(str(r.get("stage")) for r in rows if r.get("stage") != "quality")),
+    }
+
+
+def corpus_counts(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Rows by variant (kind and label, where they stopped), all variants together, and per source (the
+    default variant's clips; labelled, good and reached-quality rows over the variants)."""
+    real = [r for r in rows if not r["augmented"]]
+    variants = sorted({r["variant"] for r in real}, key=lambda v: (v != "default", v))
+    lab = [r for r in real if r.get("label") is not None]
+    return {
+        "clips": sum(r["variant"] == "default" for r in real),
+        "all": _counts(real),
+        "variants": {v: _counts([r for r in real if r["variant"] == v]) for v in variants},
+        "augmented": len(rows) - len(real),
         "by_source": {
             s: {
-                "clips": sum(r["source"] == s for r in real),
+                "clips": sum(r["source"] == s and r["variant"] == "default" for r in real),
                 "labelled": sum(r["source"] == s for r in lab),
                 "good": sum(r["source"] == s and r["label"] == 1 for r in lab),
                 "reached_quality": sum(r["source"] == s and r.get("stage") == "quality" for r in lab),
@@ -79,15 +91,20 @@ def corpus_counts(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+#: Populations the leave-one-source-out figures are given for: clips that reached quality in the default
+#: variant (what the stage decides with the stages' checks as shipped) and in the lenient one.
+POPULATIONS = ("default", "lenient")
+
+
 @dataclass
 class FitResult:
-    """The trained model, its CV reports, how each kind was trained and the leave-one-source-out figures."""
+    """The trained model, its CV reports, how each kind was trained and the leave-one-source-out figures
+    ({population: (per-source results, their sum)})."""
 
     model: QualityModel
     reports: dict[str, CVReport]
     training: dict[str, str]
-    loso: list[SourceResult] = field(default_factory=list)
-    loso_total: SourceResult | None = None
+    loso: dict[str, tuple[list[SourceResult], SourceResult]] = field(default_factory=dict)
 
 
 def fit_corpus(
@@ -103,5 +120,8 @@ def fit_corpus(
     model, reports, how = fit_kinds(data, config, folds, target_precision)
     out = FitResult(model, reports, how)
     if loso:
-        out.loso, out.loso_total = leave_one_source_out(data, config, folds, target_precision)
+        pops = {p: data.reached & (data.variants == p) for p in POPULATIONS}
+        out.loso = leave_one_source_out(
+            data, config, folds, target_precision, {k: v for k, v in pops.items() if v.any()}
+        )
     return out

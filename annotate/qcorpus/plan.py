@@ -59,6 +59,7 @@ class CorpusPlan:
     #: rendered once per ``sparse_every`` items
     sparse_presets: tuple[str, ...] = ("rotation-only", "zoom", "static-camera-dynamic", "fast-pan", "motion-blur")
     sparse_every: int = 4
+    variants: tuple[str, ...] = ("default", "lenient")  #: pipeline variants run (annotate.qcorpus.build)
 
     def __post_init__(self) -> None:
         if self.per_preset < 0 or not 0.0 <= self.lossy_share <= 1.0 or min(self.frames) < 4:

@@ -1,5 +1,5 @@
-"""The corpus table, ``corpus.parquet``: one row per clip (item facts, where the pipeline stopped, GT
-accuracy, label, the quality features), written whole and atomically after every batch.
+"""The corpus table, ``corpus.parquet``: one row per clip and pipeline variant (item facts, where the pipeline
+stopped, GT accuracy, label, the quality features), written whole and atomically after every batch.
 
 Perturbed copies (``augmented`` true) are rows too: features of a GT reconstruction corrupted by
 :mod:`classifiers.perturb`, their label from the corruption's severity.
@@ -34,6 +34,7 @@ CORPUS_SCHEMA = pa.schema(
         pa.field("height", pa.int64()),
         pa.field("crf", pa.int64()),
         pa.field("augmented", pa.bool_(), nullable=False),
+        pa.field("variant", pa.string(), nullable=False),
         pa.field("clip_id", pa.string()),
         pa.field("stage", pa.string()),
         pa.field("status", pa.string()),
@@ -79,6 +80,8 @@ def read_corpus(path: str | Path) -> list[dict[str, Any]]:
         from classifiers.features import SchemaMismatchError
 
         raise SchemaMismatchError(f"{path}: feature schema v{version}, expected v{FEATURE_SCHEMA.version}")
+    if "variant" not in table.column_names:  # a table of default-variant rows only
+        table = table.append_column("variant", pa.array(["default"] * table.num_rows, pa.string()))
     out = []
     for r in table.to_pylist():
         row = {k: v for k, v in r.items() if not k.startswith("f_")}
