@@ -22,14 +22,22 @@ from classifiers.features import FEATURE_SCHEMA
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CVReport", "binary_metrics", "cross_validate", "threshold_for_precision", "train_model"]
+__all__ = [
+    "CVReport",
+    "best_precision_threshold",
+    "binary_metrics",
+    "cross_validate",
+    "threshold_for_precision",
+    "train_model",
+]
 
 
 @dataclass
 class CVReport:
     """Out-of-fold results. ``metrics[name]`` = {precision, recall, roc_auc} for each member and
     "ensemble" (precision / recall at the config's threshold, members at 0.5); ``oof`` the ensemble's
-    out-of-fold scores (n,); ``threshold`` the smallest threshold reaching ``target_precision``."""
+    out-of-fold scores (n,); ``threshold`` the smallest threshold reaching ``target_precision``, else the one of
+    the highest precision (``target_reached`` False)."""
 
     folds: int
     n: int
@@ -38,6 +46,9 @@ class CVReport:
     oof: np.ndarray = field(default_factory=lambda: np.zeros(0))
     target_precision: float | None = None
     threshold: float | None = None
+    target_reached: bool | None = None
+    #: out-of-fold precision / recall at ``threshold`` on the rows it was chosen on
+    threshold_metrics: dict[str, float | None] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -65,6 +76,20 @@ def threshold_for_precision(y: np.ndarray, scores: np.ndarray, target: float) ->
         sel = scores >= t
         if y[sel].mean() >= target:
             best = float(t)
+    return best
+
+
+def best_precision_threshold(y: np.ndarray, scores: np.ndarray) -> float | None:
+    """The threshold t (a distinct score) of the highest precision(scores >= t), the smallest such t among
+    ties (the most recall); None when ``y`` has no positive."""
+    y = np.asarray(y, dtype=int)
+    if not y.any():
+        return None
+    best, best_p = None, -1.0
+    for t in np.unique(scores)[::-1]:
+        p = float(y[scores >= t].mean())
+        if p >= best_p:
+            best, best_p = float(t), p
     return best
 
 
@@ -109,6 +134,12 @@ def cross_validate(
     if target_precision is not None:
         sel = np.ones(len(y), bool) if operating is None else np.asarray(operating, bool)
         report.threshold = threshold_for_precision(y[sel], report.oof[sel], target_precision)
+        report.target_reached = report.threshold is not None
+        if report.threshold is None:
+            report.threshold = best_precision_threshold(y[sel], report.oof[sel])
+        if report.threshold is not None:
+            ys, ss = y[sel], report.oof[sel]
+            report.threshold_metrics = binary_metrics(ys, ss, ss >= report.threshold)
     return report
 
 

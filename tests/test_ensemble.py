@@ -13,7 +13,7 @@ from classifiers.corpus import BaseClip, build_corpus
 from classifiers.ensemble import MODEL_NAMES, EnsembleConfig, NotTrainedError, QualityEnsemble
 from classifiers.features import SchemaMismatchError
 from classifiers.io import MODEL_FILE, ModelFormatError, load_model, save_model
-from classifiers.training import threshold_for_precision, train_model
+from classifiers.training import best_precision_threshold, threshold_for_precision, train_model
 
 #: (preset, seeds, good base, kind)
 BASES = (
@@ -129,6 +129,11 @@ def test_threshold_for_precision():
     assert threshold_for_precision(y, s, 0.85) == pytest.approx(0.6)
     assert threshold_for_precision(y, s, 0.8) == pytest.approx(0.3)
     assert threshold_for_precision(np.zeros(3), s[:3], 0.5) is None
+    # the highest-scored clip is bad: no threshold reaches 0.9, the best precision (3 of 4 above 0.4) is taken
+    y2, s2 = np.array([0, 1, 0, 1, 1, 1, 0]), np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.7, 0.9])
+    assert threshold_for_precision(y2, s2, 0.9) is None
+    assert best_precision_threshold(y2, s2) == pytest.approx(0.4)
+    assert best_precision_threshold(np.zeros(3), s2[:3]) is None
 
 
 def test_shipped_model_loads_only_trusted_types(tmp_path):

@@ -84,10 +84,16 @@ def model_card(fit: FitResult, counts: dict[str, Any], context: dict[str, Any]) 
     for kind, ens in fit.model.ensembles.items():
         rep = fit.reports[kind]
         c = ens.config
+        tm = rep.threshold_metrics
+        how = (
+            f"the smallest threshold whose out-of-fold precision reaches {rep.target_precision}"
+            if rep.target_reached
+            else f"no threshold reaches {rep.target_precision}: the one of the highest out-of-fold precision"
+        )
         ops.append(
-            f"- `{kind}`: mean of the three members' P(good) ≥ **{c.threshold:.3f}** (the smallest threshold whose "
-            f"out-of-fold precision on the clips the classifier decides, those that reach quality and pass its "
-            f"rules, reaches {rep.target_precision}); {c.n_estimators} trees, depth {c.max_depth}"
+            f"- `{kind}`: mean of the three members' P(good) ≥ **{c.threshold:.3f}** ({how}, on the clips the "
+            f"classifier decides: those that reach quality and pass its rules; there precision "
+            f"{_f(tm.get('precision'))}, recall {_f(tm.get('recall'))}); {c.n_estimators} trees, depth {c.max_depth}"
         )
     by_source = "\n".join(
         f"| `{s}` | {v['clips']} | {v['labelled']} | {v['good']} | {v['reached_quality']} |"
