@@ -5,7 +5,7 @@ Layout of a model directory::
     model.json              {"format": 1, "feature_schema": {...}, "kinds": {kind: ensemble config},
                              "metadata": {...training metadata...}}
     <kind>/xgboost.ubj      XGBoost's own binary JSON (exact round trip)
-    <kind>/random_forest.skops   scikit-learn forest via skops (no pickle)
+    <kind>/random_forest.skops   scikit-learn forest via skops (no pickle), deflated
     <kind>/catboost.cbm     CatBoost's own format
     model_card.md           optional: how the model was made (corpus, counts, CV figures, operating point)
 
@@ -109,7 +109,9 @@ def save_model(model: QualityModel, out_dir: str | Path) -> Path:
         for kind, ens in model.ensembles.items():
             (tmp / kind).mkdir()
             ens.models["xgboost"].save_model(str(tmp / kind / _FILES["xgboost"]))
-            sio.dump(ens.models["random_forest"], tmp / kind / _FILES["random_forest"])
+            sio.dump(
+                ens.models["random_forest"], tmp / kind / _FILES["random_forest"], compression=zipfile.ZIP_DEFLATED
+            )
             ens.models["catboost"].save_model(str(tmp / kind / _FILES["catboost"]))
         meta = {
             "format": FORMAT,
