@@ -34,7 +34,12 @@ def test_plan_covers_every_source_and_extends_by_prefix():
     longer = plan_items(CorpusPlan(per_preset=12))
     assert longer[: len(plan)] == plan  # a larger plan only appends
     synth = [i for i in plan if not i.real]
-    assert {i.n_frames for i in synth} <= {8, 10, 12} and {i.size for i in synth} <= set(CorpusPlan().sizes)
+    small = [i for i in synth if "-L" not in i.name]
+    assert {i.n_frames for i in small} <= {8, 10, 12} and {i.size for i in small} <= set(CorpusPlan().sizes)
+    long = [i for i in synth if "-L" in i.name]  # make run's size: 16-24 frames at up to 320x240
+    assert (
+        len(long) >= 2 * 14 and {i.n_frames for i in long} <= {16, 20, 24} and max(i.size for i in long) == (320, 240)
+    )
     lossy = np.mean([i.crf > 0 for i in synth])
     assert 0.3 < lossy < 0.7
     # one group per render seed; the real cases' subsets share their case's group

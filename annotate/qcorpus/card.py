@@ -124,7 +124,8 @@ default (`quality.model_dir = "default"`; `"none"` keeps the rule checks only). 
 
 `annotate classifier corpus` ({context["corpus"]}): the pipeline's own outputs, run up to quality without the
 pre-filter on synthetic clips (every preset and four dynamic variants, many seeds, 8–12 frames at 160×120 to
-224×168, half of them lossy H.264) and frame subsets of the real cases with ground truth. A clip is **good**
+224×168 and a few of `make run`'s size, 16–24 frames at 256×192 or 320×240; half of them lossy H.264) and
+frame subsets of the real cases with ground truth. A clip is **good**
 when its cameras reach AUC@30 ≥ {context["rule"]["auc30_min"]:g} and AUC@3 ≥ {context["rule"]["auc3_min"]:g}
 and, where the GT has depth, δ<1.25 ≥ {context["rule"]["delta_min"]:g} % on its valid pixels. Clips a
 geometry stage (sfm, mvs, consistency) rejected after reconstructing them are kept as negatives (label 0)

@@ -49,6 +49,9 @@ class CorpusPlan:
     per_preset: int = 22  #: synthetic clips per preset (and per dynamic variant)
     frames: tuple[int, ...] = (8, 10, 12)  #: frame counts drawn from, per clip
     sizes: tuple[tuple[int, int], ...] = ((160, 120), (192, 144), (224, 168))  #: (width, height) drawn from
+    long_per_preset: int = 2  #: clips per preset of ``make run``'s size (frames and sizes below)
+    long_frames: tuple[int, ...] = (16, 20, 24)  #: frame counts of the long clips
+    long_sizes: tuple[tuple[int, int], ...] = ((256, 192), (320, 240))  #: sizes of the long clips
     lossy_share: float = 0.5  #: share of clips encoded lossy (libx264 crf in ``crf_range``)
     crf_range: tuple[int, int] = (20, 32)  #: lossy crf drawn uniformly from [lo, hi]
     real: bool = True  #: include the real cases with ground truth
@@ -127,15 +130,18 @@ def varied_preset(p: Preset, seed: int, n_frames: int) -> Preset:
     return dataclasses.replace(p, shots=tuple(shots))
 
 
-def _synth_item(name: str, p: Preset, i: int, plan: CorpusPlan) -> CorpusItem:
-    rng = _rng("item", name, i)
-    n = int(rng.choice(plan.frames))
-    size = plan.sizes[int(rng.integers(len(plan.sizes)))]
+def _synth_item(name: str, p: Preset, i: int, plan: CorpusPlan, long: bool = False) -> CorpusItem:
+    """Item ``i`` of preset ``name``: small (``plan.frames`` x ``plan.sizes``, seed 100 + i, named
+    NAME-iii) or long (``plan.long_frames`` x ``plan.long_sizes``, seed 200 + i, named NAME-Liii)."""
+    rng = _rng("item-long" if long else "item", name, i)
+    frames, sizes = (plan.long_frames, plan.long_sizes) if long else (plan.frames, plan.sizes)
+    n = int(rng.choice(frames))
+    size = sizes[int(rng.integers(len(sizes)))]
     crf = int(rng.integers(plan.crf_range[0], plan.crf_range[1] + 1)) if rng.random() < plan.lossy_share else 0
-    seed = 100 + i
+    seed = (200 if long else 100) + i
     return CorpusItem(
-        f"{name}-{i:03d}", name, f"{name}/{seed}", "dynamic" if p.dynamic else "static", seed, max(n, p.min_frames),
-        (int(size[0]), int(size[1])), crf,
+        f"{name}-{'L' if long else ''}{i:03d}", name, f"{name}/{seed}", "dynamic" if p.dynamic else "static", seed,
+        max(n, p.min_frames), (int(size[0]), int(size[1])), crf,
     )  # fmt: skip
 
 
@@ -161,12 +167,18 @@ def _real_items(plan: CorpusPlan) -> list[CorpusItem]:
 
 
 def plan_items(plan: CorpusPlan) -> list[CorpusItem]:
-    """The corpus's clips, round-robin over sources (index 0 of every preset, then index 1, ...) so that a
-    partly built corpus covers every source; the real cases come first."""
+    """The corpus's clips: the real cases, the long clips, then the small ones round-robin over the presets
+    (index 0 of every preset, then index 1, ...) so that a partly built corpus covers every source and a
+    larger ``per_preset`` only appends."""
     table = corpus_presets()
     names = list(table) if plan.presets is None else list(plan.presets)
     items = _real_items(plan) if plan.real else []
+
+    def use(i: int) -> list[str]:
+        return [n for n in names if n not in plan.sparse_presets or i % plan.sparse_every == 0]
+
+    for i in range(plan.long_per_preset):
+        items += [_synth_item(n, table[n], i, plan, long=True) for n in use(i)]
     for i in range(plan.per_preset):
-        use = [n for n in names if n not in plan.sparse_presets or i % plan.sparse_every == 0]
-        items += [_synth_item(n, table[n], i, plan) for n in use]
+        items += [_synth_item(n, table[n], i, plan) for n in use(i)]
     return items
