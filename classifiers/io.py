@@ -9,11 +9,9 @@ Layout of a model directory::
     <kind>/catboost.cbm     CatBoost's own format
     model_card.md           optional: how the model was made (corpus, counts, CV figures, operating point)
 
-A forest file is loaded only when every type its skops schema names is in :data:`TRUSTED_TYPES`.
-``"default"`` names the model shipped in the package, :data:`DEFAULT_MODEL_DIR` (:func:`resolve_model_dir`).
-
-Loading checks the stored feature schema against :data:`~classifiers.features.FEATURE_SCHEMA` and raises
-:class:`~classifiers.features.SchemaMismatchError` on any difference.
+A forest loads only when every type its skops schema names is in :data:`TRUSTED_TYPES`; the feature schema
+must equal :data:`~classifiers.features.FEATURE_SCHEMA` (else SchemaMismatchError). ``"default"`` names the
+model shipped in the package, :data:`DEFAULT_MODEL_DIR`.
 """
 
 from __future__ import annotations
