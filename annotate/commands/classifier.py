@@ -291,6 +291,11 @@ def corpus(args: argparse.Namespace) -> int:
         rule = LabelRule(args.auc30_min, args.auc3_min, args.delta_min)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
+    import signal
+
+    from annotate.commands.run import _terminate
+
+    previous = signal.signal(signal.SIGTERM, _terminate)  # SIGTERM like Ctrl-C: the worker pool is closed
     try:
         s = build_corpus(
             args.out, plan, args.shared or default_shared(), workers=args.workers, batch=args.batch,
@@ -298,6 +303,8 @@ def corpus(args: argparse.Namespace) -> int:
         )  # fmt: skip
     except WorkdirLocked as exc:
         raise CLIError(str(exc)) from exc
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if args.perturbed:
         n = add_perturbed(args.out, args.perturbed)
         print(f"{n} perturbed copies in the table")
