@@ -361,8 +361,11 @@ def fit(args: argparse.Namespace) -> int:
     save_model(result.model, out)
     (Path(out) / "model_card.md").write_text(model_card(result, counts, context))
     if args.doc is not None and result.loso:
+        a = counts["all"]
         heading = (
-            f"Command: `make classifier` (`{context['command']}`). Date: {result.model.metadata['created_at'][:10]}."
+            f"Command: `make classifier` (`{context['command']}`). Date: {result.model.metadata['created_at'][:10]}. "
+            f"Corpus: {counts['clips']} clips, {a['rows']} rows over the variants, {a['labelled']} reconstructed and "
+            f"labelled ({a['bad']} bad); built in {build_seconds / 3600:.1f} h of wall time with one worker."
         )
         if not splice(args.doc, loso_tables(result), heading):
             log.warning("%s has no quality-loso markers; table not written", args.doc)
