@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from classifiers.ensemble import EnsembleConfig, QualityModel
-from classifiers.training import CVReport, train_model
+from classifiers.training import CVReport, OperatingPoint, train_model
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def fit_kinds(
     data: LabelledSet,
     config: EnsembleConfig | None = None,
     folds: int = 5,
-    target_precision: float | None = None,
+    target_precision: float | OperatingPoint | None = None,
 ) -> tuple[QualityModel, dict[str, CVReport], dict[str, str]]:
     """One ensemble per scene kind, grouped CV and a threshold chosen on the rows the classifier decides in
     use (reached quality, rules passed). A kind with fewer than ``folds`` groups of either class is trained
@@ -170,7 +170,7 @@ def leave_one_source_out(
     data: LabelledSet,
     config: EnsembleConfig | None = None,
     folds: int = 5,
-    target_precision: float | None = None,
+    target_precision: float | OperatingPoint | None = None,
     populations: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, tuple[list[SourceResult], SourceResult]]:
     """For each source in turn, fit on every other row (operating point by inner grouped CV) and score the

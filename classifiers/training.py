@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "CVReport",
+    "OperatingPoint",
     "best_precision_threshold",
     "binary_metrics",
     "cross_validate",
@@ -36,8 +37,8 @@ __all__ = [
 class CVReport:
     """Out-of-fold results. ``metrics[name]`` = {precision, recall, roc_auc} for each member and
     "ensemble" (precision / recall at the config's threshold, members at 0.5); ``oof`` the ensemble's
-    out-of-fold scores (n,); ``threshold`` the smallest threshold reaching ``target_precision``, else the one of
-    the highest precision (``target_reached`` False)."""
+    out-of-fold scores (n,); ``threshold`` the one :class:`OperatingPoint` chooses (``target_reached``: whether
+    it reaches ``target_precision`` above ``min_recall``)."""
 
     folds: int
     n: int
@@ -47,6 +48,7 @@ class CVReport:
     target_precision: float | None = None
     threshold: float | None = None
     target_reached: bool | None = None
+    min_recall: float | None = None  #: the operating point's recall floor
     #: out-of-fold precision / recall at ``threshold`` on the rows it was chosen on
     threshold_metrics: dict[str, float | None] = field(default_factory=dict)
 
@@ -79,18 +81,42 @@ def threshold_for_precision(y: np.ndarray, scores: np.ndarray, target: float) ->
     return best
 
 
-def best_precision_threshold(y: np.ndarray, scores: np.ndarray) -> float | None:
-    """The threshold t (a distinct score) of the highest precision(scores >= t), the smallest such t among
-    ties (the most recall); None when ``y`` has no positive."""
+def best_precision_threshold(y: np.ndarray, scores: np.ndarray, min_recall: float = 0.0) -> float | None:
+    """Among thresholds t (the distinct scores) whose recall(scores >= t) is at least ``min_recall``, the one
+    of the highest precision, the smallest such t among ties (the most recall); None when ``y`` has no
+    positive."""
     y = np.asarray(y, dtype=int)
     if not y.any():
         return None
     best, best_p = None, -1.0
     for t in np.unique(scores)[::-1]:
-        p = float(y[scores >= t].mean())
-        if p >= best_p:
+        sel = scores >= t
+        p = float(y[sel].mean())
+        if y[sel].sum() >= min_recall * y.sum() - 1e-9 and p >= best_p:
             best, best_p = float(t), p
     return best
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """How the accept threshold is chosen from out-of-fold scores, precision first: the smallest threshold
+    whose precision reaches ``precision`` while its recall is at least ``min_recall``; when none does, the
+    one of the highest precision among those keeping that recall."""
+
+    precision: float = 0.98  #: target precision of "accept"
+    min_recall: float = 0.0  #: recall the threshold keeps at least (0: none)
+
+    def choose(self, y: np.ndarray, scores: np.ndarray) -> tuple[float | None, bool]:
+        """(threshold, whether the target precision is reached) for labels ``y`` and scores (n,)."""
+        y = np.asarray(y, dtype=int)
+        t = threshold_for_precision(y, scores, self.precision)
+        if t is not None and y[scores >= t].sum() >= self.min_recall * y.sum() - 1e-9:
+            return t, True
+        return best_precision_threshold(y, scores, self.min_recall), False
+
+
+def _operating(target: float | OperatingPoint | None) -> OperatingPoint | None:
+    return OperatingPoint(target) if isinstance(target, int | float) else target
 
 
 def cross_validate(
@@ -98,13 +124,13 @@ def cross_validate(
     y: np.ndarray,
     config: EnsembleConfig | None = None,
     folds: int = 5,
-    target_precision: float | None = None,
+    target_precision: float | OperatingPoint | None = None,
     groups: np.ndarray | None = None,
     operating: np.ndarray | None = None,
 ) -> CVReport:
     """Stratified ``folds``-fold CV of the ensemble on ``x`` (n, F), ``y`` (n,) {0, 1}. ``groups`` (n,) keeps
-    each group's rows in one fold (StratifiedGroupKFold). The target-precision threshold is chosen on the
-    rows ``operating`` (n,) bool marks (those the classifier decides in use; default all)."""
+    each group's rows in one fold (StratifiedGroupKFold). The threshold (``target_precision``: a precision, or
+    an :class:`OperatingPoint`) is chosen on the rows ``operating`` (n,) bool marks (default all)."""
     config = config or EnsembleConfig()
     y = np.asarray(y, dtype=int)
     if groups is None:
@@ -126,17 +152,16 @@ def cross_validate(
             raise ValueError(f"fold {k + 1} trains on one class only; use fewer folds")
         member[te] = QualityEnsemble(config).fit(x[tr], y[tr]).member_proba(x[te])
         log.debug("fold %d/%d done", k + 1, folds)
-    report = CVReport(folds, len(y), int(y.sum()), target_precision=target_precision)
+    point = _operating(target_precision)
+    report = CVReport(folds, len(y), int(y.sum()), target_precision=None if point is None else point.precision)
+    report.min_recall = None if point is None else point.min_recall
     for j, name in enumerate(MODEL_NAMES):
         report.metrics[name] = binary_metrics(y, member[:, j], member[:, j] >= 0.5)
     report.oof = ens.combine(member)
     report.metrics["ensemble"] = binary_metrics(y, report.oof, ens.accept_scores(report.oof))
-    if target_precision is not None:
+    if point is not None:
         sel = np.ones(len(y), bool) if operating is None else np.asarray(operating, bool)
-        report.threshold = threshold_for_precision(y[sel], report.oof[sel], target_precision)
-        report.target_reached = report.threshold is not None
-        if report.threshold is None:
-            report.threshold = best_precision_threshold(y[sel], report.oof[sel])
+        report.threshold, report.target_reached = point.choose(y[sel], report.oof[sel])
         if report.threshold is not None:
             ys, ss = y[sel], report.oof[sel]
             report.threshold_metrics = binary_metrics(ys, ss, ss >= report.threshold)
@@ -147,7 +172,7 @@ def train_model(
     tables: Mapping[str, tuple[np.ndarray, ...]],
     config: EnsembleConfig | None = None,
     folds: int = 5,
-    target_precision: float | None = None,
+    target_precision: float | OperatingPoint | None = None,
 ) -> tuple[QualityModel, dict[str, CVReport]]:
     """Cross-validate, then fit on all rows, one ensemble per scene kind in ``tables`` ({kind: (x, y)}, or
     (x, y, groups) for grouped folds, or (x, y, groups, operating) to choose the threshold on the rows

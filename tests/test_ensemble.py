@@ -13,7 +13,7 @@ from classifiers.corpus import BaseClip, build_corpus
 from classifiers.ensemble import MODEL_NAMES, EnsembleConfig, NotTrainedError, QualityEnsemble
 from classifiers.features import SchemaMismatchError
 from classifiers.io import MODEL_FILE, ModelFormatError, load_model, save_model
-from classifiers.training import best_precision_threshold, threshold_for_precision, train_model
+from classifiers.training import OperatingPoint, best_precision_threshold, threshold_for_precision, train_model
 
 #: (preset, seeds, good base, kind)
 BASES = (
@@ -134,6 +134,13 @@ def test_threshold_for_precision():
     assert threshold_for_precision(y2, s2, 0.9) is None
     assert best_precision_threshold(y2, s2) == pytest.approx(0.4)
     assert best_precision_threshold(np.zeros(3), s2[:3]) is None
+    # with a recall floor of 0.75 (3 of the 4 good), 0.4 still qualifies; at 1.0 only 0.2 does
+    assert best_precision_threshold(y2, s2, min_recall=0.75) == pytest.approx(0.4)
+    assert best_precision_threshold(y2, s2, min_recall=1.0) == pytest.approx(0.2)
+    assert OperatingPoint(0.9, 0.0).choose(y2, s2) == (pytest.approx(0.4), False)
+    assert OperatingPoint(0.85, 0.0).choose(y, s) == (pytest.approx(0.6), True)
+    # the target is reached only above recall 0.75: the floor wins, at the best precision keeping it
+    assert OperatingPoint(0.85, 1.0).choose(y, s) == (pytest.approx(0.3), False)
 
 
 def test_shipped_model_loads_only_trusted_types(tmp_path):

@@ -85,6 +85,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--out", type=Path, default=None, help="model directory (default: the shipped model's)")
     f.add_argument("--folds", type=int, default=5)
     f.add_argument("--target-precision", type=float, default=0.98, help="out-of-fold precision the threshold reaches")
+    f.add_argument(
+        "--min-recall", type=float, default=0.7, help="recall the threshold keeps at least (then the best precision)"
+    )
     f.add_argument("--trees", type=int, default=200)
     f.add_argument("--augmented", action="store_true", help="train on the perturbed copies too")
     f.add_argument("--no-loso", action="store_true", help="skip the leave-one-source-out evaluation")
@@ -327,13 +330,15 @@ def fit(args: argparse.Namespace) -> int:
     from classifiers.ensemble import EnsembleConfig
     from classifiers.features import FEATURE_SCHEMA
     from classifiers.io import DEFAULT_MODEL_DIR, save_model
+    from classifiers.training import OperatingPoint
 
     rows = read_corpus(args.corpus)
     if not rows:
         raise CLIError(f"{args.corpus}: no corpus table (annotate classifier corpus writes it)")
     cfg = EnsembleConfig(n_estimators=args.trees)
     try:
-        result = fit_corpus(rows, cfg, args.folds, args.target_precision, args.augmented, loso=not args.no_loso)
+        point = OperatingPoint(args.target_precision, args.min_recall)
+        result = fit_corpus(rows, cfg, args.folds, point, args.augmented, loso=not args.no_loso)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     out = args.out or DEFAULT_MODEL_DIR

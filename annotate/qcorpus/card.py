@@ -85,10 +85,12 @@ def model_card(fit: FitResult, counts: dict[str, Any], context: dict[str, Any]) 
         rep = fit.reports[kind]
         c = ens.config
         tm = rep.threshold_metrics
+        floor = f" while keeping recall ≥ {rep.min_recall:g}" if rep.min_recall else ""
         how = (
-            f"the smallest threshold whose out-of-fold precision reaches {rep.target_precision}"
+            f"the smallest threshold whose out-of-fold precision reaches {rep.target_precision}{floor}"
             if rep.target_reached
-            else f"no threshold reaches {rep.target_precision}: the one of the highest out-of-fold precision"
+            else f"no threshold reaches precision {rep.target_precision}{floor}: the one of the highest "
+            f"out-of-fold precision that keeps recall ≥ {rep.min_recall or 0:g}"
         )
         ops.append(
             f"- `{kind}`: mean of the three members' P(good) ≥ **{c.threshold:.3f}** ({how}, on the clips the "

@@ -16,7 +16,7 @@ import numpy as np
 from classifiers.ensemble import EnsembleConfig, QualityModel
 from classifiers.features import FEATURE_SCHEMA
 from classifiers.holdout import LabelledSet, SourceResult, fit_kinds, leave_one_source_out
-from classifiers.training import CVReport
+from classifiers.training import CVReport, OperatingPoint
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ def fit_corpus(
     rows: list[dict[str, Any]],
     config: EnsembleConfig,
     folds: int = 5,
-    target_precision: float = 0.98,
+    target_precision: float | OperatingPoint = 0.98,
     augmented: bool = False,
     loso: bool = True,
 ) -> FitResult:
