@@ -160,3 +160,21 @@ def test_fit_cli_writes_model_card_and_table(tmp_path):
     assert "80 clips" in card and "Leave-one-source-out" in card and "`s1`" in card
     text = doc.read_text()
     assert "\nold\n" not in text and "| **all** | 64 |" in text and text.endswith("<!-- quality-loso:end -->\n\ntail\n")
+
+
+def test_perturbed_copies_are_marked_augmentation(tmp_path):
+    from annotate.qcorpus.augment import add_perturbed
+    from annotate.synth.clip import render_preset
+    from stages.common.layout import write_scene
+
+    clip = render_preset("static-orbit", seed=3, n_frames=8, size=(48, 36))
+    write_scene(tmp_path / "gt" / "orbit", clip.to_scene())
+    row = {**_table_rows(1)[0], "name": "orbit", "source": "static-orbit", "group": "static-orbit/3"}
+    write_corpus(tmp_path / "corpus.parquet", [row])
+    assert add_perturbed(tmp_path, 6) == 6
+    rows = read_corpus(tmp_path / "corpus.parquet")
+    copies = [r for r in rows if r["augmented"]]
+    assert len(rows) == 7 and len(copies) == 6
+    assert {r["group"] for r in copies} == {"static-orbit/3"} and {r["label"] for r in copies} <= {0, 1}
+    assert all(math.isnan(r["sfm_reproj_error"]) and not math.isnan(r["smooth_rot"]) for r in copies)
+    assert add_perturbed(tmp_path, 2) == 2 and len(read_corpus(tmp_path / "corpus.parquet")) == 3  # replaced
