@@ -81,6 +81,11 @@ def test_forward_motion_is_accepted_with_a_good_initialisers_focal_and_rejected_
     assert m.auc3 >= MIN_AUC3 and m.auc30 >= MIN_AUC30 and m.focal_error_pct <= MAX_FOCAL_PCT
     assert row["initialiser_rotation_deg"] < 3.0
 
+    # an initialiser with no cameras for the clip leaves it its own verdict
+    (tmp_path / "empty").mkdir()
+    none = run_sfm(w, video, stand_in(tmp_path / "empty", GOOD))
+    assert none["status"] == "rejected" and none["failed_check"] and none["init_reason"] is None, none["error"]
+
     bad = run_sfm(w, video, stand_in(synth / "gt", BAD))
     assert bad["init_reason"] is not None
     if bad["status"] == "ok":
@@ -168,8 +173,13 @@ def test_weights_kind_is_read_from_the_keys(tmp_path):
     assert cams.cam_from_worlds.shape == (3, 3, 4) and cams.intrinsics.shape == (3, 3, 3)
     assert np.allclose(cams.intrinsics[:, 0, 2], 160 / 2 - 0.5) and np.allclose(cams.intrinsics[:, 1, 2], 60 - 0.5)
 
+    images = torch.rand(1, 2, 3, 112, 224)  # multiples of both patch sizes, 14 and 16
+    with torch.no_grad():  # the cameras-only path gives forward's cameras
+        torch.testing.assert_close(omega.cameras(images), omega(images)["pose_enc"], rtol=0, atol=0)
     vggt = load_camera_predictor(VGGT_FIXTURE / "state_dict.safetensors")
     assert vggt.kind == "vggt"
+    with torch.no_grad():
+        torch.testing.assert_close(vggt.model.cameras(images), vggt.model(images)["pose_enc"], rtol=0, atol=0)
     assert weights_kind(["camera_head.empty_pose_tokens", "aggregator.camera_token"]) == "vggt"
     torch.save({"encoder.weight": torch.zeros(2)}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError):

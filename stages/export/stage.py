@@ -3,7 +3,8 @@
 Under the export root (``export_dir``, default ``<workdir>/export``) it writes ``scenes/<scene>/`` (the
 vggt-omega unified layout: images, float32 z-depth EXRs, valid masks, camera-from-world poses in OpenCV axes,
 intrinsics with pixel centres at +0.5, ``ranking.npy``, ``sources.json``, nerfstudio's ``transforms.json``, a
-``curation.json`` record, a COLMAP ``sparse/`` model, ``meta.json`` and the ``export.json`` completion marker),
+``curation.json`` record, a COLMAP ``sparse/`` model, the fused coloured point cloud ``fused.ply``, ``meta.json``
+and the ``export.json`` completion marker),
 ``shards/<scene>-NNNNNN.tar`` (WebDataset), and the root's ``sequence_list.txt``, ``metrics.jsonl`` and
 ``vggt_omega_dataset.yaml`` (docs/outputs.md lists every file). ``scenes/`` holds scenes only.
 
@@ -29,10 +30,11 @@ import numpy as np
 from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import route_colmap_logs
-from stages.common.layout import SEQUENCE_LIST_FILE, write_scene
+from stages.common.layout import SEQUENCE_LIST_FILE, Scene, write_scene
 from stages.export.assemble import Assembled, assemble
-from stages.export.colmap_export import build_sparse, find_model_dir, write_sparse
+from stages.export.colmap_export import SparseExport, build_sparse, find_model_dir, write_sparse
 from stages.export.curation import FeatureConfig, rebuild_metrics, scene_record
+from stages.export.fused import FUSED_FILE, fuse_scene, write_fused
 from stages.export.layout_export import (
     MARKER_FILE,
     SHARD_DIR,
@@ -73,10 +75,15 @@ class Config(StageConfig):
     write_curation: bool = True  #: compute vggt-omega's 38 curation features into <export_dir>/metrics.jsonl
     curation_seed: int = 42  #: seed of the curation features' depth sampling (upstream's default)
     curation_max_points: int = 100_000  #: depth samples per scene for the curation features (upstream's default)
+    write_fused: bool = True  #: write <scene>/fused.ply, the coloured point cloud of the valid depth (needs mvs)
+    #: fused.ply's voxel edge as a share of the scene's median valid depth (scene units are SfM's arbitrary ones)
+    fused_voxel: float = 0.004
 
     def __post_init__(self) -> None:
         if self.shard_max_mb <= 0 or self.min_frames < 1:
             raise ValueError("export.shard_max_mb must be positive and export.min_frames >= 1")
+        if self.fused_voxel < 0:
+            raise ValueError("export.fused_voxel must be >= 0 (0: no downsampling)")
         if self.curation_max_points < 100:
             raise ValueError("export.curation_max_points must be at least 100 (upstream's minimum)")
 
@@ -91,7 +98,7 @@ REASON_CODES = {"export.too_few_frames": "fewer frames to export than min_frames
 @register
 class ExportStage(Stage):
     name = "export"
-    version = 2
+    version = 3
     requires = ("sfm",)
     optional = ("mvs", "consistency", "quality", "masks")
     Config = Config
@@ -154,16 +161,7 @@ class ExportStage(Stage):
         cfg = self.config
         scene = got.scene
         sizes = [(im.shape[1], im.shape[0]) for im in scene.images]
-        rec, sparse_info = None, None
-        model = find_model_dir(ctx.upstream_dir("sfm") / "sparse") if cfg.write_sparse or cfg.write_ranking else None
-        if model is not None:
-            rec, sparse_info = build_sparse(
-                model, got.upstream_names, scene.image_names, scene.intrinsics, scene.cam_from_worlds, sizes
-            )
-            if cfg.write_ranking:
-                scene.ranking = covisibility_ranking(covisibility(sparse_info.tracks, len(scene)))
-        elif cfg.write_sparse or cfg.write_ranking:
-            log.info("%s: no COLMAP model from sfm; exporting without sparse/ and ranking.npy", clip.clip_id[:8])
+        rec, sparse_info = self._sparse(clip, ctx, got, sizes)
         scene.extra = {
             "clip_id": clip.clip_id,
             "source": clip.source,
@@ -176,23 +174,7 @@ class ExportStage(Stage):
             "+0.5; depth: z-depth in the scale of the translations, 0 = invalid",
         }
         scene_dir = write_scene(staged / "scene", scene, camera_dtype=np.float32)
-        if rec is not None and cfg.write_sparse:
-            write_sparse(rec, scene_dir / "sparse")
-        if cfg.write_transforms:
-            write_transforms(scene_dir, scene.image_names, sizes)
-        if cfg.write_curation:
-            status = scene_record(scene_dir, name, cfg.feature_config())["status"]
-            log.debug("%s: curation record %s", name, status)
-        staged_shards: list[Path] = []
-        if cfg.write_shards:
-            staged_shards = write_scene_shards(
-                scene_dir,
-                scene,
-                name,
-                staged / "shards",
-                max_bytes=cfg.shard_max_mb * 1e6,
-                depth_format=cfg.shard_depth_format,
-            )
+        fused_points, staged_shards = self._write_beside(scene_dir, staged, name, scene, rec, sizes)
         shard_dir = root / SHARD_DIR
         final_shards = [shard_dir / p.name for p in staged_shards]
         marker = {
@@ -204,6 +186,7 @@ class ExportStage(Stage):
             "has_masks": scene.masks is not None,
             "has_sparse": rec is not None and cfg.write_sparse,
             "geometry_stage": got.geometry_stage,
+            "fused_points": fused_points,
             "shards": [f"{SHARD_DIR}/{p.name}" for p in staged_shards],
         }
         (scene_dir / MARKER_FILE).write_text(json.dumps(marker, indent=1))
@@ -226,6 +209,57 @@ class ExportStage(Stage):
                 "geometry_stage": got.geometry_stage,
             }
         )
+
+    def _sparse(
+        self, clip: ClipInput, ctx: StageContext, got: Assembled, sizes: list[tuple[int, int]]
+    ) -> tuple[Any, SparseExport | None]:
+        """The exported scene's COLMAP model (:func:`build_sparse`) and what it holds, when the settings want
+        it or the ranking and sfm has a model (None, None otherwise); sets the scene's covisibility ranking."""
+        cfg = self.config
+        scene = got.scene
+        if not (cfg.write_sparse or cfg.write_ranking):
+            return None, None
+        model = find_model_dir(ctx.upstream_dir("sfm") / "sparse")
+        if model is None:
+            log.info("%s: no COLMAP model from sfm; exporting without sparse/ and ranking.npy", clip.clip_id[:8])
+            return None, None
+        rec, sparse_info = build_sparse(
+            model, got.upstream_names, scene.image_names, scene.intrinsics, scene.cam_from_worlds, sizes
+        )
+        if cfg.write_ranking:
+            scene.ranking = covisibility_ranking(covisibility(sparse_info.tracks, len(scene)))
+        return rec, sparse_info
+
+    def _write_beside(
+        self, scene_dir: Path, staged: Path, name: str, scene: Scene, rec: Any, sizes: list[tuple[int, int]]
+    ) -> tuple[int | None, list[Path]]:
+        """What the settings add to the written scene: ``sparse/``, ``transforms.json``, the fused point cloud,
+        the curation record, and the shards under ``staged/shards``. Returns the fused cloud's points (None
+        without one) and the staged shards."""
+        cfg = self.config
+        if rec is not None and cfg.write_sparse:
+            write_sparse(rec, scene_dir / "sparse")
+        if cfg.write_transforms:
+            write_transforms(scene_dir, scene.image_names, sizes)
+        fused_points = None
+        if cfg.write_fused and scene.depths is not None:
+            cloud = fuse_scene(scene, cfg.fused_voxel)
+            write_fused(scene_dir / FUSED_FILE, cloud)
+            fused_points = len(cloud)
+        if cfg.write_curation:
+            status = scene_record(scene_dir, name, cfg.feature_config())["status"]
+            log.debug("%s: curation record %s", name, status)
+        staged_shards: list[Path] = []
+        if cfg.write_shards:
+            staged_shards = write_scene_shards(
+                scene_dir,
+                scene,
+                name,
+                staged / "shards",
+                max_bytes=cfg.shard_max_mb * 1e6,
+                depth_format=cfg.shard_depth_format,
+            )
+        return fused_points, staged_shards
 
     def _refresh_root(self, root: Path) -> None:
         """Rewrite the root's sequence list, metrics.jsonl and dataset entry. Call under the export lock."""

@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from stages.common.geometry import relative_pose, scale_intrinsics
+from stages.mvs.chunks import run_chunks
 from stages.mvs.cost import (
     MAX_COST,
     CostOptions,
@@ -60,6 +61,9 @@ class PatchMatchOptions:
     max_cost_one_source: float = 0.08
     chunk_pixels: int = 4096  #: pixels per cost evaluation (bounds peak memory; cache-sized is fastest on CPU)
     compile: bool = False  #: torch.compile the cost (slower than eager on CPU since the GEMM warp)
+    #: CPU threads evaluating the cost's pixel chunks at once (eager CPU only; the results do not depend on it
+    #: on one torch intra-op thread: stages.mvs.chunks)
+    workers: int = 1
     seed: int = 0  #: random seed (results are deterministic per device)
     device: str = "cpu"  #: torch device
 
@@ -141,7 +145,8 @@ class _Frame:
         k = self.opts.top_k
         fn = _compiled_view_costs() if self.opts.compile else view_costs
         m = depth.shape[0]
-        for s in range(0, m, step):
+
+        def chunk(s: int) -> None:
             idx = (
                 torch.arange(s, s + step, device=depth.device).clamp_max(m - 1)
                 if self.opts.compile
@@ -151,6 +156,9 @@ class _Frame:
             c = fn(sub, depth[idx], normal[idx], self.views, self.offsets, self.opts.cost, self.geometric)
             n_out = min(step, m - s)
             out[s : s + n_out] = aggregate(c, k)[:n_out]
+
+        workers = 1 if self.opts.compile or depth.device.type != "cpu" else self.opts.workers
+        run_chunks(chunk, range(0, m, step), workers)
         return out
 
     def full_cost(self, depth: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
@@ -231,52 +239,16 @@ def run_patchmatch(
     for i in range(n):
         if not sources[i]:
             continue
-        gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i)
         rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
-        depth = normal = None
-        prev = None
-        for li in reversed(range(len(pyr))):
-            fr = _Frame(i, pyr[li], cams, sources[i], opts, device)
-            m = fr.size[0] * fr.size[1]
-            if depth is None:
-                depth = random_depths(m, rng[0], rng[1], gen, device)
-                normal = random_normals(fr.rays, opts.propagation.max_normal_angle, gen)
-            else:
-                depth, normal = _upsample(depth, normal, prev, fr.size)
-            cost = fr.full_cost(depth, normal)
-            fine = li == 0 and len(pyr) > 1
-            iters = opts.fine_iterations if li == 0 else opts.coarse_iterations
-            fr.sweep(depth, normal, cost, rng, iters, gen, random_planes=not fine or opts.fine_random_planes)
-            prev = fr.size
-        depths[i], normals[i], costs[i] = depth, normal, cost
-        log.debug("frame %d photometric: median cost %.3f", i, float(cost.median()))
+        depths[i], normals[i], costs[i] = _photometric(i, pyr, cams, sources[i], rng, opts, device)
+        log.debug("frame %d photometric: median cost %.3f", i, float(costs[i].median()))
     limits = torch.tensor(
         [[opts.max_cost if len(s) > 1 else min(opts.max_cost, opts.max_cost_one_source)] for s in sources],
         device=device,
     )
     for p in range(opts.geom_passes):
-        src_depths = depths.clone()
-        if masks is not None:
-            src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
-        src_depths[costs > limits] = 0
-        for i in range(n):
-            if not sources[i]:
-                continue
-            gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
-            rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
-            fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
-            fr.views.depths = src_depths[list(sources[i])].reshape(len(sources[i]), h, w)
-            fr.geometric = True
-            depth, normal = depths[i].clone(), normals[i].clone()
-            cost = fr.full_cost(depth, normal)
-            fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
-            depths[i], normals[i], costs[i] = depth, normal, cost
-    bad = costs > limits
-    if masks is not None:
-        bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
-    rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)
-    bad |= (depths < rngs[:, :1]) | (depths > rngs[:, 1:])
-    depths[bad] = 0
+        _geometric_pass(p, depths, normals, costs, limits, masks, pyr, cams, sources, depth_ranges, opts, device)
+    _drop_unreliable(depths, costs, limits, masks, depth_ranges, device)
     secs = time.perf_counter() - t0
     return PatchMatchResult(
         depths=depths.reshape(n, h, w).cpu().numpy().astype(np.float32),
@@ -284,6 +256,93 @@ def run_patchmatch(
         costs=costs.reshape(n, h, w).cpu().numpy().astype(np.float32),
         seconds=secs,
     )
+
+
+def _photometric(
+    i: int,
+    pyr: list[_Level],
+    cams: np.ndarray,
+    sources: Sequence[int],
+    rng: tuple[float, float],
+    opts: PatchMatchOptions,
+    device: torch.device,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Frame ``i``'s photometric PatchMatch, coarse to fine: random planes within the depth range ``rng`` on
+    the coarsest level, swept, then upsampled and swept again on each finer one. Returns the finest level's
+    (M,) depths, (M, 3) normals and (M,) costs, M its pixels."""
+    gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i)
+    depth = normal = None
+    prev = None
+    for li in reversed(range(len(pyr))):
+        fr = _Frame(i, pyr[li], cams, sources, opts, device)
+        m = fr.size[0] * fr.size[1]
+        if depth is None:
+            depth = random_depths(m, rng[0], rng[1], gen, device)
+            normal = random_normals(fr.rays, opts.propagation.max_normal_angle, gen)
+        else:
+            depth, normal = _upsample(depth, normal, prev, fr.size)
+        cost = fr.full_cost(depth, normal)
+        fine = li == 0 and len(pyr) > 1
+        iters = opts.fine_iterations if li == 0 else opts.coarse_iterations
+        fr.sweep(depth, normal, cost, rng, iters, gen, random_planes=not fine or opts.fine_random_planes)
+        prev = fr.size
+    return depth, normal, cost
+
+
+def _geometric_pass(
+    p: int,
+    depths: torch.Tensor,
+    normals: torch.Tensor,
+    costs: torch.Tensor,
+    limits: torch.Tensor,
+    masks: np.ndarray | None,
+    pyr: list[_Level],
+    cams: np.ndarray,
+    sources: Sequence[Sequence[int]],
+    depth_ranges: np.ndarray,
+    opts: PatchMatchOptions,
+    device: torch.device,
+) -> None:
+    """Geometric pass ``p``, in place on the (N, M) ``depths``, (N, M, 3) ``normals`` and (N, M) ``costs``: each
+    frame swept again on the finest level, its cost adding the disagreement with its sources' depths (those
+    within their frame's cost limit in ``limits``, (N, 1), and outside the masks)."""
+    n = len(sources)
+    h, w = pyr[0].gray[0].shape
+    src_depths = depths.clone()
+    if masks is not None:
+        src_depths[torch.from_numpy(np.asarray(masks).reshape(n, -1)).to(device)] = 0
+    src_depths[costs > limits] = 0
+    for i in range(n):
+        if not sources[i]:
+            continue
+        gen = torch.Generator(device=device).manual_seed(opts.seed + 7919 * i + 104729 * (p + 1))
+        rng = (float(depth_ranges[i][0]), float(depth_ranges[i][1]))
+        fr = _Frame(i, pyr[0], cams, sources[i], opts, device)
+        fr.views.depths = src_depths[list(sources[i])].reshape(len(sources[i]), h, w)
+        fr.geometric = True
+        depth, normal = depths[i].clone(), normals[i].clone()
+        cost = fr.full_cost(depth, normal)
+        fr.sweep(depth, normal, cost, rng, opts.geom_iterations, gen, random_planes=opts.fine_random_planes)
+        depths[i], normals[i], costs[i] = depth, normal, cost
+
+
+def _drop_unreliable(
+    depths: torch.Tensor,
+    costs: torch.Tensor,
+    limits: torch.Tensor,
+    masks: np.ndarray | None,
+    depth_ranges: np.ndarray,
+    device: torch.device,
+) -> None:
+    """Zero, in place, the (N, M) ``depths`` of pixels over their frame's cost limit, inside the masks or
+    outside their frame's depth range."""
+    n = len(depths)
+    bad = costs > limits
+    if masks is not None:
+        bad |= torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, -1)).to(device)
+    rngs = torch.tensor(np.asarray(depth_ranges, dtype=np.float32), device=device)
+    bad |= (depths < rngs[:, :1]) | (depths > rngs[:, 1:])
+    depths[bad] = 0
 
 
 def pick_device(name: str) -> str:

@@ -21,6 +21,7 @@ class ReasonCode(StrEnum):
     STATIONARY = "prefilter.stationary"
     ROTATION_ONLY = "prefilter.rotation_only"
     TEXTURELESS = "prefilter.textureless"
+    REPETITIVE_TEXTURE = "prefilter.repetitive_texture"
     DYNAMIC_DOMINANCE = "prefilter.dynamic_dominance"
     VLM_REJECT_HARD = "prefilter.vlm_reject_hard"
     VLM_REJECT_SOFT = "prefilter.vlm_reject_soft"
@@ -38,6 +39,7 @@ REASON_CODES = {
     str(ReasonCode.STATIONARY): "the camera does not move (REJECT_SOFT)",
     str(ReasonCode.ROTATION_ONLY): "rotation or zoom without parallax (REJECT_SOFT)",
     str(ReasonCode.TEXTURELESS): "too few textured cells (REJECT_SOFT)",
+    str(ReasonCode.REPETITIVE_TEXTURE): "most textured cells repeat nearby: repetitive texture (REJECT_SOFT)",
     str(ReasonCode.DYNAMIC_DOMINANCE): "moving objects cover most of the frame (REJECT_SOFT)",
     str(ReasonCode.VLM_REJECT_HARD): "a VLM backend answered REJECT_HARD (its reason is the row's)",
     str(ReasonCode.VLM_REJECT_SOFT): "a VLM backend answered REJECT_SOFT (its reason is the row's)",
