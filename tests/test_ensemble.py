@@ -13,7 +13,7 @@ from classifiers.corpus import BaseClip, build_corpus
 from classifiers.ensemble import MODEL_NAMES, EnsembleConfig, NotTrainedError, QualityEnsemble
 from classifiers.features import SchemaMismatchError
 from classifiers.io import MODEL_FILE, ModelFormatError, load_model, save_model
-from classifiers.training import threshold_for_precision, train_model
+from classifiers.training import OperatingPoint, best_precision_threshold, threshold_for_precision, train_model
 
 #: (preset, seeds, good base, kind)
 BASES = (
@@ -129,3 +129,45 @@ def test_threshold_for_precision():
     assert threshold_for_precision(y, s, 0.85) == pytest.approx(0.6)
     assert threshold_for_precision(y, s, 0.8) == pytest.approx(0.3)
     assert threshold_for_precision(np.zeros(3), s[:3], 0.5) is None
+    # the highest-scored clip is bad: no threshold reaches 0.9, the best precision (3 of 4 above 0.4) is taken
+    y2, s2 = np.array([0, 1, 0, 1, 1, 1, 0]), np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.7, 0.9])
+    assert threshold_for_precision(y2, s2, 0.9) is None
+    assert best_precision_threshold(y2, s2) == pytest.approx(0.4)
+    assert best_precision_threshold(np.zeros(3), s2[:3]) is None
+    # with a recall floor of 0.75 (3 of the 4 good), 0.4 still qualifies; at 1.0 only 0.2 does
+    assert best_precision_threshold(y2, s2, min_recall=0.75) == pytest.approx(0.4)
+    assert best_precision_threshold(y2, s2, min_recall=1.0) == pytest.approx(0.2)
+    assert OperatingPoint(0.9, 0.0).choose(y2, s2) == (pytest.approx(0.4), False)
+    assert OperatingPoint(0.85, 0.0).choose(y, s) == (pytest.approx(0.6), True)
+    # the target is reached only above recall 0.75: the floor wins, at the best precision keeping it
+    assert OperatingPoint(0.85, 1.0).choose(y, s) == (pytest.approx(0.3), False)
+
+
+def test_shipped_model_loads_only_trusted_types(tmp_path):
+    """The model in the package: both kinds, small, and its forests name no type outside TRUSTED_TYPES (what
+    skops would ask us to trust included); a forest file with another type is refused, not loaded."""
+    import shutil
+
+    import skops.io as sio
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from classifiers.io import DEFAULT_MODEL_DIR, TRUSTED_TYPES, skops_types
+
+    model = load_model("default")
+    assert set(model.ensembles) == {"static", "dynamic"}
+    assert (DEFAULT_MODEL_DIR / "model_card.md").is_file()
+    size = sum(p.stat().st_size for p in DEFAULT_MODEL_DIR.rglob("*") if p.is_file())
+    assert size < 5e6, size
+    for forest in sorted(DEFAULT_MODEL_DIR.glob("*/random_forest.skops")):
+        assert skops_types(forest) <= TRUSTED_TYPES
+        assert set(sio.get_untrusted_types(file=forest)) <= TRUSTED_TYPES
+    copy = shutil.copytree(DEFAULT_MODEL_DIR, tmp_path / "model")
+    rng = np.random.default_rng(0)
+    other = make_pipeline(StandardScaler(), RandomForestClassifier(n_estimators=2)).fit(
+        rng.random((20, 3)), np.arange(20) % 2
+    )
+    sio.dump(other, copy / "static" / "random_forest.skops")
+    with pytest.raises(ModelFormatError, match=r"sklearn\.pipeline\.Pipeline"):
+        load_model(copy)
