@@ -1,7 +1,7 @@
 """Reading manifests for people and scripts: per-stage status, column statistics, validation and SQL.
 
-``stages_in(workdir)`` lists the stages that have part files; their schemas must be registered
-(``manifests.stage_schemas`` registers the built-ins).
+``stages_in(workdir)`` lists the stages that have part files; their schemas must be registered (the
+built-ins' are found on first use, :func:`manifests.schema.discover_schemas`; a plugin registers its own).
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 
-import manifests.stage_schemas  # noqa: F401  (registers the built-in schemas)
 from manifests.parquet_io import latest_rows, manifest_dir, part_files, read_parts
 from manifests.schema import TIMING_COLUMNS, SchemaError, get_schema, registered_stages
 

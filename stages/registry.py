@@ -1,8 +1,9 @@
 """The stage registry and the DAG: which stages exist, in which order they run, and how a
 ``--stage`` selection resolves.
 
-Built-in stages register themselves when :func:`builtin_stages` imports them; a plugin module can
-call :func:`register` with its own :class:`~stages.base.Stage` subclass.
+The built-in stages are the packages ``stages/<name>/`` that hold a ``stage`` module (found by scanning,
+:func:`builtin_modules`); each registers its stage class on import with :func:`register`, as a plugin
+module does with its own :class:`~stages.base.Stage` subclasses. Run order comes from the DAG alone.
 """
 
 from __future__ import annotations
@@ -10,20 +11,9 @@ from __future__ import annotations
 import importlib
 from collections.abc import Iterable, Mapping, Sequence
 
+from manifests.discovery import BUILTIN_PACKAGE, find_modules
+from manifests.schema import declare_stage_schema
 from stages.base import ConfigError, Stage
-
-#: Built-in stage modules, upstream first.
-BUILTIN_MODULES = (
-    "stages.ingest.stage",
-    "stages.prefilter.stage",
-    "stages.masks.stage",
-    "stages.matches.stage",
-    "stages.sfm.stage",
-    "stages.mvs.stage",
-    "stages.consistency.stage",
-    "stages.quality.stage",
-    "stages.export.stage",
-)
 
 _REGISTRY: dict[str, type[Stage]] = {}
 
@@ -42,9 +32,18 @@ def register(stage_cls: type[Stage]) -> type[Stage]:
     return stage_cls
 
 
-def load_builtin_stages() -> None:
-    for mod in BUILTIN_MODULES:
+def builtin_modules(package: str = BUILTIN_PACKAGE) -> list[str]:
+    """The modules of the built-in stages, ``<package>.<name>.stage`` for every subpackage that has one,
+    alphabetically (run order is :func:`topological_order`'s)."""
+    return find_modules(package, "stage")
+
+
+def load_builtin_stages(package: str = BUILTIN_PACKAGE) -> list[str]:
+    """Import the built-in stage modules (each registers its stages); returns their names."""
+    modules = builtin_modules(package)
+    for mod in modules:
         importlib.import_module(mod)
+    return modules
 
 
 def load_plugins(modules: Iterable[str]) -> None:
@@ -59,12 +58,13 @@ def load_plugins(modules: Iterable[str]) -> None:
 def registered(plugins: Iterable[str] | None = None) -> dict[str, type[Stage]]:
     """Registered stage classes in topological order (upstream first, ties by registration).
 
-    With ``plugins``, only the built-in stages and those defined in the named plugin modules (or their
-    submodules): a run's pipeline is what its config names, not whatever happens to be imported.
+    With ``plugins``, only the built-in stages (:func:`builtin_modules`) and those defined in the named
+    plugin modules (or their submodules): a run's pipeline is what its config names, not whatever happens to
+    be imported.
     """
     stages = dict(_REGISTRY)
     if plugins is not None:
-        allowed = (*BUILTIN_MODULES, *plugins)
+        allowed = (*builtin_modules(), *plugins)
         stages = {
             n: c
             for n, c in stages.items()
@@ -74,6 +74,9 @@ def registered(plugins: Iterable[str] | None = None) -> dict[str, type[Stage]]:
 
 
 def topological_order(stages: Mapping[str, type[Stage]]) -> list[str]:
+    """Stage names, each after every stage it requires or (when present) optionally uses: depth first from
+    each stage in ``stages``' order, so the order ``stages`` lists them in breaks the DAG's ties. The
+    built-in stages leave none (each uses the one before it), so their order is the DAG's alone."""
     order: list[str] = []
     state: dict[str, int] = {}
 
@@ -152,8 +155,12 @@ def resolve_selection(spec: str, stages: Mapping[str, type[Stage]]) -> list[str]
 def build_pipeline(
     names: Iterable[str], configs: Mapping[str, Mapping[str, object]], stages: Mapping[str, type[Stage]]
 ) -> dict[str, Stage]:
-    """Instantiate stages with their configs (unknown stage sections are an error)."""
+    """Instantiate stages with their configs (unknown stage sections are an error). Each stage class's
+    ``schema`` must be the one declared for its name (a :class:`~manifests.schema.SchemaError` otherwise)."""
     unknown = sorted(set(configs) - set(stages))
     if unknown:
         raise ConfigError(f"config has sections for unknown stages {unknown}")
+    names = list(names)
+    for n in names:
+        declare_stage_schema(n, stages[n].schema)
     return {n: stages[n](stages[n].Config.from_dict(configs.get(n, {}), where=n)) for n in names}

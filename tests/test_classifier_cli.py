@@ -19,8 +19,8 @@ from annotate.evaluation.workdir import ClipOutcome
 from annotate.synth.clip import render_preset
 from classifiers.corpus import BaseClip, build_corpus
 from manifests.parquet_io import write_part
-from manifests.schemas.quality import QUALITY_FEATURES
 from stages.common.layout import Scene, write_scene
+from stages.quality.schema import QUALITY_FEATURES
 
 
 def quality_row(clip_id: str, features: dict, kind: str, scene_dir: str | None = None, good: bool = True) -> dict:

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pyarrow as pa
 
-import manifests.stage_schemas  # noqa: F401  (registers the built-in schemas)
-from manifests.schema import COMMON_FIELDS, get_schema, schema_version
+from manifests.schema import COMMON_FIELDS, discover_schemas, get_schema, schema_version
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "outputs.md"
-STAGES = ("ingest", "prefilter", "masks", "matches", "sfm", "mvs", "consistency", "quality", "export")
+#: every built-in stage: the packages stages/<name>/ that declare a schema.py
+STAGES = tuple(module.split(".")[1] for module in discover_schemas())
 
 
 def type_name(t: pa.DataType) -> str:

@@ -23,7 +23,6 @@ from annotate.evaluation.cloud import cloud_accuracy
 from annotate.synth.clip import render_preset
 from classifiers.curation_features import CURATION_FEATURE_NAMES, CURATION_SCHEMA_VERSION
 from manifests.schema import validate_row
-from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, ConfigError, StageContext
 from stages.common.geometry import project, unproject_depth
 from stages.common.layout import Scene, read_scene, write_scene
@@ -31,6 +30,7 @@ from stages.export.assemble import ExportInputError
 from stages.export.fused import fuse_scene, read_fused, valid_pixels
 from stages.export.layout_export import base_scene_name
 from stages.export.ranking import covisibility, covisibility_ranking
+from stages.export.schema import EXPORT
 from stages.export.stage import Config, ExportStage
 
 KEEP = [1, 2, 3, 4, 5]  # sfm "registered" frames 1..5 of 6: exported names are renumbered 00000..00004

@@ -13,7 +13,7 @@ from classifiers.cloud import noise_fraction, parallax_median_deg
 from classifiers.features import FEATURE_SCHEMA, FeatureSchema, SchemaMismatchError, compute_features
 from classifiers.perturb import Perturbation, apply_perturbation
 from classifiers.trajectory import pca_shape
-from manifests.schemas.quality import QUALITY_FEATURES
+from stages.quality.schema import QUALITY_FEATURES
 
 
 @pytest.fixture(scope="module")

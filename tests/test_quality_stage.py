@@ -17,10 +17,10 @@ from classifiers.ensemble import EnsembleConfig, NotTrainedError
 from classifiers.io import save_model
 from classifiers.perturb import Perturbation, apply_perturbation
 from classifiers.training import train_model
-from manifests.schemas.quality import QUALITY, QUALITY_FEATURES
 from stages.base import ClipInput, StageContext, Status
 from stages.common.geometry import project, unproject_depth
 from stages.common.layout import Scene, write_scene
+from stages.quality.schema import QUALITY, QUALITY_FEATURES
 from stages.quality.stage import Config, QualityStage
 
 CLIP = ClipInput(clip_id="c0", source="videos/orbit.mp4")

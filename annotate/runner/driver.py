@@ -23,7 +23,7 @@ from annotate.runner.progress import Progress
 from annotate.runner.provenance import hash_payload
 from annotate.runner.task import Task, failed_row
 from manifests.parquet_io import read_latest, write_part
-from manifests.schema import COMMON_NAMES, Status, register_schema, schema_version
+from manifests.schema import Status, declare_stage_schema
 from stages.base import ClipInput, Resources, Stage, stable_hash
 from stages.registry import ancestors
 
@@ -156,8 +156,7 @@ class Driver:
         self.progress_enabled = progress
         self.progress_interval = progress_interval
         for name, stage in self.pipeline.items():
-            fields = [f for f in stage.schema if f.name not in COMMON_NAMES]
-            register_schema(name, fields, schema_version(stage.schema))
+            declare_stage_schema(name, stage.schema)
 
     def _has_rows(self, stage: str, config_hash: str) -> bool:
         return read_latest(self.workdir, stage, config_hash).num_rows > 0

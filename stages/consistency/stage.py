@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from manifests.schemas.consistency import CONSISTENCY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.layout import read_scene, write_scene
 from stages.common.movers import has_movers
 from stages.consistency.check import ConsistencyOptions, consistency_masks, neighbours_by_distance
+from stages.consistency.schema import CONSISTENCY
 from stages.mvs.stage import load_masks
 from stages.registry import register
 

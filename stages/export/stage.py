@@ -27,7 +27,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from manifests.schemas.export import EXPORT
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import route_colmap_logs
 from stages.common.layout import SEQUENCE_LIST_FILE, Scene, write_scene
@@ -52,6 +51,7 @@ from stages.export.layout_export import (
 )
 from stages.export.nerfstudio import write_transforms
 from stages.export.ranking import covisibility, covisibility_ranking
+from stages.export.schema import EXPORT
 from stages.export.shards import shard_regex, write_scene_shards
 from stages.export.upstream_config import write_dataset_entry
 from stages.registry import register

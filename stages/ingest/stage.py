@@ -24,10 +24,10 @@ from typing import Any
 
 import cv2
 
-from manifests.schemas.ingest import INGEST
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.ingest.calibration import find_calibration
 from stages.ingest.media import MediaInfo, content_hash, folder_sizes, probe, read_frames, sample_indices
+from stages.ingest.schema import INGEST
 from stages.registry import register
 
 log = logging.getLogger(__name__)

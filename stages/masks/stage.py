@@ -16,9 +16,9 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from manifests.schemas.masks import MASKS
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.masks import cleanup
+from stages.masks.schema import MASKS
 from stages.prefilter.frames import read_all, to_gray
 from stages.registry import register
 

@@ -20,7 +20,6 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from manifests.schemas.matches import MATCHES
 from stages.base import ClipInput, ConfigError, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.cv_rng import seed_for_pair
 from stages.common.threads import thread_map
@@ -29,6 +28,7 @@ from stages.matches.features import BackendOutput, merge_backends
 from stages.matches.io import write_matches
 from stages.matches.lightglue import LightGlueBackend, LightGlueParams
 from stages.matches.pairs import select_pairs, vlad
+from stages.matches.schema import MATCHES
 from stages.matches.tracks import build_tracks
 from stages.matches.verify import TwoView, VerifyParams, epipolar_inliers, verify_pair
 from stages.registry import register

@@ -27,11 +27,11 @@ from typing import TYPE_CHECKING, Any, Literal
 import cv2
 import numpy as np
 
-from manifests.schemas.mvs import MVS
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageError, StageResult
 from stages.common.layout import Scene, read_scene, write_scene
 from stages.mvs import views as vw
 from stages.mvs.colmap_backend import ColmapOptions, run_colmap
+from stages.mvs.schema import MVS
 from stages.registry import register
 
 if TYPE_CHECKING:  # the PatchMatch modules import PyTorch, which is slow: loaded when the stage first runs

@@ -23,11 +23,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from manifests.schemas.prefilter import PREFILTER
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.prefilter.frames import evenly, read_all, read_entries, read_rgb
 from stages.prefilter.prompt import InvalidAnswer, Verdict
 from stages.prefilter.reasons import REASON_CODES, ReasonCode
+from stages.prefilter.schema import PREFILTER
 from stages.registry import register
 
 log = logging.getLogger(__name__)

@@ -21,10 +21,10 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from classifiers.features import FEATURE_SCHEMA, compute_features
-from manifests.schemas.quality import QUALITY
 from stages.base import ClipInput, Resources, Stage, StageConfig, StageContext, StageResult
 from stages.common.colmap_logs import route_colmap_logs
 from stages.quality.inputs import load_scene, read_sparse, upstream_stats
+from stages.quality.schema import QUALITY
 from stages.registry import register
 
 if TYPE_CHECKING:  # XGBoost, CatBoost and skops take seconds to import: only a stage with a model needs them

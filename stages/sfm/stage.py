@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import pycolmap
 
-from manifests.schemas.sfm import SFM
 from stages.base import ClipInput, Resources, Stage, StageContext, StageResult
 from stages.common.colmap_logs import colmap_log
 from stages.common.movers import has_movers
@@ -39,6 +38,7 @@ from stages.sfm.keyframes import register_remaining, select_keyframes
 from stages.sfm.mapper import MapperParams, MapperRun, check_calibration_kept, incremental_options, run_mapper
 from stages.sfm.posed import reconstruct_from_poses
 from stages.sfm.refine import RefineParams, refine
+from stages.sfm.schema import SFM
 from stages.sfm.two_view import two_view_initialisation
 
 log = logging.getLogger(__name__)

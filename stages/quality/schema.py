@@ -2,7 +2,7 @@
 computable), the upstream statistics, and the classifier's verdict.
 
 The feature columns are :data:`QUALITY_FEATURES`; they must equal the names of
-``classifiers.features.FEATURE_SCHEMA`` (a test checks it; this package may not import classifiers).
+``classifiers.features.FEATURE_SCHEMA`` (a test checks it; this module may not import classifiers).
 """
 
 from __future__ import annotations

@@ -1,1 +1,0 @@
-"""Declared manifest schemas of the built-in stages, one module per stage."""
