@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from manifests.schema import SchemaError, get_schema, validate_row
+from manifests.schema import SchemaError, get_schema, type_problem, validate_row
 
 _SEQ = itertools.count()
 
@@ -37,12 +37,15 @@ def fsync_dir(path: Path) -> None:
 
 
 def rows_to_table(rows: Sequence[Mapping[str, object]], schema: pa.Schema) -> pa.Table:
+    """``rows`` as a table of ``schema``; a :class:`SchemaError` naming the stage and the column when a row
+    has a column the schema lacks or a value its column's type cannot hold."""
     for row in rows:
         validate_row(row, schema)
     try:
         return pa.Table.from_pylist([dict(r) for r in rows], schema=schema)
-    except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
-        raise SchemaError(f"rows do not match schema of {schema.metadata.get(b'stage')!r}: {exc}") from exc
+    except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError) as exc:
+        stage = (schema.metadata or {}).get(b"stage", b"?").decode()
+        raise SchemaError(type_problem(rows, schema) or f"rows do not match schema of {stage!r}: {exc}") from exc
 
 
 def write_part(workdir: Path, stage: str, rows: Sequence[Mapping[str, object]]) -> Path | None:
