@@ -83,7 +83,9 @@ def test_build_runs_the_pipeline_labels_and_resumes(tmp_path):
     """Two small synthetic clips through ingest..quality: one row each with where it stopped, GT accuracy and
     a label consistent with the rule; the clip a check stopped runs again in the lenient variant; a rerun runs
     nothing and keeps the table."""
-    plan = CorpusPlan(per_preset=1, presets=("static-orbit", "rotation-only"), real=False, sizes=((128, 96),))
+    plan = CorpusPlan(
+        per_preset=1, presets=("static-orbit", "rotation-only"), real=False, sizes=((128, 96),), long_per_preset=0
+    )
     lines = []
     s = build_corpus(tmp_path, plan, tmp_path, workers=0, batch=2, report=lines.append)
     rows = {(r["name"], r["variant"]): r for r in read_corpus(tmp_path / "corpus.parquet")}
