@@ -160,6 +160,7 @@ def test_fit_cli_writes_model_card_and_table(tmp_path):
     assert "80 clips" in card and "Leave-one-source-out" in card and "`s1`" in card
     text = doc.read_text()
     assert "\nold\n" not in text and "| **all** | 64 |" in text and text.endswith("<!-- quality-loso:end -->\n\ntail\n")
+    assert f"<!-- quality-loso:begin -->\nCommand: `annotate classifier fit {corpus} --out {out}" in text
 
 
 def test_perturbed_copies_are_marked_augmentation(tmp_path):

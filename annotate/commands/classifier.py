@@ -304,9 +304,10 @@ def fit(args: argparse.Namespace) -> int:
     import shlex
     import sys
 
+    from annotate import benchdoc
     from annotate.cli import CLIError
     from annotate.qcorpus.build import LENIENT_TOML, PIPELINE_TOML
-    from annotate.qcorpus.card import loso_tables, model_card, splice
+    from annotate.qcorpus.card import SECTION, loso_tables, model_card
     from annotate.qcorpus.fit import corpus_counts, fit_corpus
     from annotate.qcorpus.table import read_corpus
     from classifiers.ensemble import EnsembleConfig
@@ -314,6 +315,12 @@ def fit(args: argparse.Namespace) -> int:
     from classifiers.io import DEFAULT_MODEL_DIR, save_model
     from classifiers.training import OperatingPoint
 
+    command = (
+        "annotate classifier " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("fit") :])
+        if "fit" in sys.argv
+        else "annotate classifier fit"
+    )
+    run_info = benchdoc.capture(command, args.doc)
     rows = read_corpus(args.corpus)
     if not rows:
         raise CLIError(f"{args.corpus}: no corpus table (annotate classifier corpus writes it)")
@@ -332,9 +339,7 @@ def fit(args: argparse.Namespace) -> int:
     )
     plan = json.loads((corpus_dir / "plan.json").read_text()) if (corpus_dir / "plan.json").is_file() else {}
     context = {
-        "command": "annotate classifier " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("fit") :])
-        if "fit" in sys.argv
-        else "annotate classifier fit",
+        "command": command,
         "corpus": args.corpus.name,
         "build_seconds": build_seconds,
         "pipeline": " ".join(line for line in PIPELINE_TOML.splitlines() if line and not line.startswith("#")),
@@ -349,13 +354,12 @@ def fit(args: argparse.Namespace) -> int:
     (Path(out) / "model_card.md").write_text(model_card(result, counts, context))
     if args.doc is not None and result.loso:
         a = counts["all"]
-        heading = (
-            f"Command: `make classifier` (`{context['command']}`). Date: {result.model.metadata['created_at'][:10]}. "
-            f"Corpus: {counts['clips']} clips, {a['rows']} rows over the variants, {a['labelled']} reconstructed and "
-            f"labelled ({a['bad']} bad); built in {build_seconds / 3600:.1f} h of wall time with one worker."
+        corpus = (
+            f"`make classifier` builds the corpus, then runs this command. Corpus: {counts['clips']} clips, "
+            f"{a['rows']} rows over the variants, {a['labelled']} reconstructed and labelled ({a['bad']} bad); built "
+            f"in {build_seconds / 3600:.1f} h of wall time with one worker."
         )
-        if not splice(args.doc, loso_tables(result), heading):
-            log.warning("%s has no quality-loso markers; table not written", args.doc)
+        benchdoc.write(args.doc, SECTION, run_info, corpus, loso_tables(result))
     if args.json:
         print(json.dumps({
             "counts": counts,

@@ -1,11 +1,10 @@
-"""``model_card.md`` of a model trained on the corpus, and the leave-one-source-out table (also spliced into
-``docs/benchmarks.md`` between its markers)."""
+"""``model_card.md`` of a model trained on the corpus, and the leave-one-source-out table (also written into
+section :data:`SECTION` of ``docs/benchmarks.md`` by :mod:`annotate.benchdoc`)."""
 
 from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 from annotate.qcorpus.fit import FitResult
@@ -13,10 +12,10 @@ from classifiers.ensemble import MODEL_NAMES
 from classifiers.holdout import SourceResult
 from classifiers.io import TRUSTED_TYPES
 
-__all__ = ["BEGIN", "END", "loso_table", "loso_tables", "model_card", "splice"]
+__all__ = ["SECTION", "loso_table", "loso_tables", "model_card"]
 
-BEGIN = "<!-- quality-loso:begin -->"
-END = "<!-- quality-loso:end -->"
+#: the section of docs/benchmarks.md that holds the leave-one-source-out tables
+SECTION = "quality-loso"
 
 
 def _f(v: float | None, digits: int = 3) -> str:
@@ -173,17 +172,6 @@ clips the ensemble rejects that the rules pass (how many of them are good) and t
 {", ".join(f"`{t}`" for t in sorted(TRUSTED_TYPES))}). `model.json`: format, feature schema
 v{context["schema_version"]}, ensemble configs, training metadata.
 """
-
-
-def splice(doc: Path, table: str, heading: str) -> bool:
-    """Replace the text between :data:`BEGIN` and :data:`END` in ``doc`` by ``heading`` and ``table``;
-    False when the markers are missing."""
-    text = doc.read_text()
-    if BEGIN not in text or END not in text:
-        return False
-    a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
-    doc.write_text(text[:a] + "\n" + heading + "\n\n" + table + text[b:])
-    return True
 
 
 def context_json(context: dict[str, Any]) -> str:
