@@ -7,6 +7,7 @@ STAMP := $(VENV)/.installed
 SAMPLE ?= sample
 CORPUS ?= corpus
 PYTEST_ARGS ?=
+BENCH_ARGS ?=
 
 .DEFAULT_GOAL := help
 .PHONY: help install run test test-fast lint format bench docs classifier clean
@@ -40,8 +41,8 @@ format: $(STAMP) ## ruff format and autofix
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-bench: $(STAMP) ## print throughput / memory / accuracy figures (see benchmarks/)
-	$(BIN)/python benchmarks/run_all.py
+bench: $(STAMP) ## run the benchmarks, writing their tables into docs/benchmarks.md (BENCH_ARGS="--only SECTION")
+	$(BIN)/python benchmarks/run_all.py $(BENCH_ARGS)
 
 docs: $(STAMP) ## regenerate docs/configuration.md from the stage configs
 	$(BIN)/annotate config show --markdown > docs/configuration.md

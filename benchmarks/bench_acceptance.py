@@ -1,18 +1,18 @@
 """End-to-end acceptance: ``annotate run --stage all`` on the shared real cases plus the synthetic
 suite, then every clip's outcome against what it should be.
 
-Steps (all under ``--out``, default ``./acceptance``): render the synthetic suite; convert the shared
-cases' ground truth to unified-layout scenes (``gt/<case>``) next to the suite's; write the clip list
-and a CPU-sized config (``--max-frames`` frames a clip, frames at most ``--max-side`` pixels, the
-sample's lighter PatchMatch); run every stage; evaluate the workdir. It prints the eval table and
-yield, then the verdicts:
+Steps (all under ``--out``, default ``./acceptance``): render the synthetic suite; convert the shared cases'
+ground truth to unified-layout scenes (``gt/<case>``) next to the suite's; write the clip list and a CPU-sized
+config (``--max-frames`` frames a clip, frames at most ``--max-side`` pixels, the sample's lighter PatchMatch);
+run every stage; evaluate the workdir. It prints the eval table and yield, then the verdicts:
 
 - every clip that should be rejected (synthetic presets whose expected verdict is not ACCEPT; the
   shared videos with cuts, animation, a screen recording or a static camera) is rejected;
 - every accepted clip with ground truth has AUC@30 >= 95, a focal length within 3 % of the GT's (the depth
   error budget sfm's focal-uncertainty check holds to) and, where the GT has depth, delta<1.25 >= 99 %.
 
-Exit status 1 when a verdict fails. ``python benchmarks/bench_acceptance.py [--out DIR] [-j 2]``.
+Exit status 1 when a verdict fails. ``python benchmarks/bench_acceptance.py [--out DIR] [-j 2] [--doc PATH]``;
+``--doc``: the outcome and tables go into section ``acceptance`` of PATH.
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from annotate import benchdoc  # noqa: E402
 
 #: shared case -> (input path inside the case, has GT)
 SHARED = {
@@ -118,26 +120,60 @@ def prepare(out: Path, max_frames: int, max_side: int) -> tuple[Path, Path, dict
     return lst, cfg, sources
 
 
+def _fmt(v: float | None, spec: str) -> str:
+    return "–" if v is None else spec.format(v)
+
+
+def report(results: list, seconds: float, problems: list[str]) -> list[str]:
+    """The outcome sentence, the accepted clips with GT and the rejected clips, as Markdown blocks."""
+    from annotate.evaluation.workdir import yield_summary
+    from stages.export.layout_export import base_scene_name
+
+    y = yield_summary([o for o, _ in results])
+    stopped = "stopped by " + (", ".join(f"{s} ({n})" for s, n in y["stopped_at"].items()) or "none")
+    verdict = "**PASS**" if not problems else "**FAIL**"
+    blocks = [
+        f"{verdict}, {seconds:.0f} s for the run. **{y['accepted']} of {y['clips']} clips are accepted**; {stopped}. "
+        "The checks: every clip that should be rejected is; every accepted clip with GT has AUC@30 >= 95, a focal "
+        "length within 3 % of the GT's and, where the GT has depth, δ<1.25 >= 99 %. Accepted clips with GT:"
+    ]
+    accepted = [(base_scene_name(o.source), m) for o, m in results if o.accepted and m.auc30 is not None]
+    blocks.append(benchdoc.table(
+        ("clip", "AUC@3", "AUC@30", "f", "δ<1.25", "AbsRel", "valid pixels"),
+        [(f"`{name}`", _fmt(m.auc3, "{:.1f}"), _fmt(m.auc30, "{:.1f}"), _fmt(m.focal_error_pct, "{:.2f} %"),
+          _fmt(m.delta125, "{:.1f} %"), _fmt(m.absrel, "{:.3f}"), _fmt(m.valid_fraction and 100 * m.valid_fraction, "{:.0f} %")) for name, m in accepted],
+    ))  # fmt: skip
+    rejected = [(f"`{base_scene_name(o.source)}`", o.stage, o.reason or "–") for o, _ in results if not o.accepted]
+    blocks.append("Rejected:\n\n" + benchdoc.table(("clip", "stage", "reason"), rejected))
+    if problems:
+        blocks.append("\n".join(f"- {p}" for p in problems))
+    return blocks
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=REPO / "acceptance")
     ap.add_argument("-j", "--workers", type=int, default=2)
     ap.add_argument("--max-frames", type=int, default=24)
     ap.add_argument("--max-side", type=int, default=480)
+    benchdoc.add_argument(ap)
     args = ap.parse_args()
+    info = benchdoc.capture(doc=args.doc)
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     lst, cfg, must_reject = prepare(out, args.max_frames, args.max_side)
     t0 = time.perf_counter()
     cli("run", "--stage", "all", "-w", str(out / "work"), "--config", str(cfg), "-j", str(args.workers),
         "--no-progress", str(lst))  # fmt: skip
-    print(f"run: {time.perf_counter() - t0:.0f} s wall, {len(must_reject)} clips")
+    seconds = time.perf_counter() - t0
+    print(f"run: {seconds:.0f} s wall, {len(must_reject)} clips")
     cli("eval", "--workdir", str(out / "work"), "--gt", str(out / "gt"))
 
     from annotate.evaluation.workdir import evaluate_workdir
 
     problems = []
-    for outcome, m in evaluate_workdir(out / "work", out / "gt"):
+    results = evaluate_workdir(out / "work", out / "gt")
+    for outcome, m in results:
         src = str(Path(outcome.source).resolve())
         if must_reject.get(src) and outcome.accepted:
             problems.append(f"{src}: accepted, should be rejected")
@@ -151,6 +187,7 @@ def main() -> int:
     print("\nacceptance: " + ("PASS" if not problems else "FAIL"))
     for p in problems:
         print(f"  {p}")
+    benchdoc.write(args.doc, "acceptance", info, *report(results, seconds, problems))
     return 1 if problems else 0
 
 

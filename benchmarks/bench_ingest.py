@@ -4,11 +4,12 @@ Each source runs in its own child process (so peak memory is per source): the fu
 an exact decode count, sampled decode, resize, PNG writes, content hash). Prints source frames
 decoded per second, written frames per second, and the child's peak RSS.
 
-Usage: python benchmarks/bench_ingest.py [--json]
+Usage: python benchmarks/bench_ingest.py [--json] [--doc PATH]   (``--doc``: section ``ingest`` of PATH)
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import resource
@@ -17,6 +18,8 @@ import tempfile
 import time
 from multiprocessing import get_context
 from pathlib import Path
+
+from annotate import benchdoc
 
 SOURCES = [
     "video_shot_cuts_bikes/bikes.mp4",
@@ -65,10 +68,17 @@ def measure(source: Path) -> dict:
 
 
 def main() -> int:
-    as_json = "--json" in sys.argv
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true")
+    benchdoc.add_argument(ap)
+    args = ap.parse_args()
+    info = benchdoc.capture(doc=args.doc)
     root = shared_data()
     results = []
     for rel in SOURCES:
+        if not (root / rel).exists():
+            print(f"(skipping {rel}: not under {root})")
+            continue
         r = measure(root / rel)
         row = r["row"]
         res = {
@@ -83,7 +93,25 @@ def main() -> int:
             "peak_rss_mb": round(r["peak_mb"]),
         }
         results.append(res)
-    if as_json:
+    tot_src = sum(r["source_frames"] or 0 for r in results)
+    tot_s = sum(r["seconds"] for r in results)
+    total = f"{tot_src} source frames in {tot_s:.1f} s = {tot_src / tot_s:.1f} source frames/s on one core"
+    header = (
+        "source",
+        "status",
+        "source frames",
+        "written",
+        "size",
+        "seconds",
+        "source frames/s",
+        "written/s",
+        "peak RSS MB",
+    )
+    rows = [[f"`{r['source']}`", *(r[k] for k in list(r)[1:])] for r in results]
+    benchdoc.write(
+        args.doc, "ingest", info, f"Default config, one process per source; {total}.", benchdoc.table(header, rows)
+    )
+    if args.json:
         print(json.dumps(results, indent=1))
         return 0
     print("ingest stage, default config (max_side 640, 6 fps, <= 64 frames), one process per source")
@@ -95,9 +123,7 @@ def main() -> int:
             f"{r['source']:<58} {r['source_frames']:>6} {r['written_frames']:>4} {r['size']:>9} {r['seconds']:>6.2f} "
             f"{r['source_fps']:>9.1f} {r['written_fps']:>9.1f} {r['peak_rss_mb']:>8}"
         )
-    tot_src = sum(r["source_frames"] or 0 for r in results)
-    tot_s = sum(r["seconds"] for r in results)
-    print(f"total: {tot_src} source frames in {tot_s:.1f} s = {tot_src / tot_s:.1f} source frames/s on one core")
+    print(f"total: {total}")
     return 0
 
 

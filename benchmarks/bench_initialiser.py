@@ -10,7 +10,8 @@ each mapped without an initialiser, with a good stand-in (GT cameras, focal ±3 
 directions 2°) and with a bad one (focal 30 %, rotations 10°). ``suite``: the synthetic suite of ``make run``
 through ingest → sfm without an initialiser and with ``sfm.initialiser = "vggt"`` on the given weights
 (init auto): yield and camera accuracy side by side. ``cost``: seconds per frame of one forward pass of
-random-weight models at 518 px width (VGGT) or 518×392 pixels (VGGT-Ω).
+random-weight models at 518 px width (VGGT) or 518×392 pixels (VGGT-Ω). ``--doc PATH``: the table goes
+into section ``initialiser-stand-in``, ``initialiser-suite`` or ``initialiser-cost`` of PATH.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from annotate import benchdoc
 
 GOOD = (3.0, 1.0, 2.0)
 BAD = (30.0, 10.0, 0.0)
@@ -63,7 +66,7 @@ def _line(case: str, label: str, row: dict, s: dict | None) -> str:
     return f"| {case} | {label} | {verdict} | {row.get('init_reason') or '-'} | {row.get('focal_source') or '-'} {fig}"
 
 
-def stand_in(args: argparse.Namespace) -> None:
+def stand_in(args: argparse.Namespace) -> list[str]:
     from annotate.gt import ReaderOptions, read_gt
     from annotate.synth.writer import synth_clip
     from stages.common.layout import read_scene, write_scene
@@ -82,8 +85,9 @@ def stand_in(args: argparse.Namespace) -> None:
         cases.append(
             ("KITTI a, no calib.txt", kitti / "image_l", args.work / "kitti-ref", gt, {"intrinsics": "estimate"})
         )
-    print("| clip | initialiser | verdict | why it ran | focal from | AUC@3 | AUC@30 | focal error % |")
-    print("|---|---|---|---|---|---|---|---|")
+    lines = ["| clip | initialiser | verdict | why it ran | focal from | AUC@3 | AUC@30 | focal error % |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    print("\n".join(lines))
     worst_accepted = 100.0
     for case, source, ref, gt, extra in cases:
         w = args.work / "runs" / case.replace(" ", "_").replace(",", "").replace(".", "")
@@ -95,11 +99,14 @@ def stand_in(args: argparse.Namespace) -> None:
             s = score(w, row, gt) if row["status"] == "ok" else None
             if s is not None:
                 worst_accepted = min(worst_accepted, s["auc30"])
-            print(_line(case, label, row, s), flush=True)
-    print(f"\nlowest AUC@30 of an accepted clip: {worst_accepted:.1f}")
+            lines.append(_line(case, label, row, s))
+            print(lines[-1], flush=True)
+    lines.append(f"\nLowest AUC@30 of an accepted clip: {worst_accepted:.1f}.")
+    print(lines[-1])
+    return lines
 
 
-def suite(args: argparse.Namespace) -> None:
+def suite(args: argparse.Namespace) -> list[str]:
     import subprocess
 
     from stages.common.layout import read_scene
@@ -129,16 +136,20 @@ def suite(args: argparse.Namespace) -> None:
             scores.append(score(args.work / "suite", r, gt))
         used = sum(r.get("init_reason") is not None for r in rows)
         results[label] = (len(rows), len(accepted), used, scores, seconds)
-    print("| sfm | clips reaching sfm | accepted | initialiser used | mean AUC@3 | mean AUC@30 | lowest AUC@30 |")
-    print("|---|---|---|---|---|---|---|")
+    lines = ["| sfm | clips reaching sfm | accepted | initialiser used | mean AUC@3 | mean AUC@30 | lowest AUC@30 |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     for label, (n, k, used, scores, _) in results.items():
         a3 = np.mean([s["auc3"] for s in scores]) if scores else float("nan")
         a30 = [s["auc30"] for s in scores]
         low = min(a30) if a30 else float("nan")
-        print(f"| {label} | {n} | {k} | {used} | {a3:.1f} | {np.mean(a30) if a30 else float('nan'):.1f} | {low:.1f} |")
+        lines.append(
+            f"| {label} | {n} | {k} | {used} | {a3:.1f} | {np.mean(a30) if a30 else float('nan'):.1f} | {low:.1f} |"
+        )
+    print("\n".join(lines))
+    return lines
 
 
-def cost(args: argparse.Namespace) -> None:
+def cost(args: argparse.Namespace) -> list[str]:
     import torch
 
     from annotate.trainer.camera_predictor import CameraPredictor
@@ -147,7 +158,8 @@ def cost(args: argparse.Namespace) -> None:
 
     frames = [np.random.default_rng(i).integers(0, 255, (392, 518, 3), dtype=np.uint8) for i in range(args.frames)]
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    print("| model | frames | device | threads | seconds per frame |\n|---|---|---|---|---|")
+    lines = ["| model | frames | device | threads | seconds per frame |", "|---|---|---|---|---|"]
+    print("\n".join(lines))
     for arch in args.archs.split(","):
         torch.manual_seed(0)
         model = VGGT() if arch == "vggt-1b" else VGGTOmega(preset(arch))
@@ -159,8 +171,10 @@ def cost(args: argparse.Namespace) -> None:
         if device == "cuda":
             torch.cuda.synchronize()
         per = (time.perf_counter() - t) / len(frames)
-        print(f"| {arch} | {len(frames)} | {device} | {torch.get_num_threads()} | {per:.2f} |", flush=True)
+        lines.append(f"| {arch} | {len(frames)} | {device} | {torch.get_num_threads()} | {per:.2f} |")
+        print(lines[-1], flush=True)
         del model, predictor
+    return lines
 
 
 def main() -> None:
@@ -176,8 +190,22 @@ def main() -> None:
     c = sub.add_parser("cost")
     c.add_argument("--frames", type=int, default=8)
     c.add_argument("--archs", default="tiny,vggt-1b")
+    for p in (a, b, c):
+        benchdoc.add_argument(p)
     args = parser.parse_args()
-    {"stand-in": stand_in, "suite": suite, "cost": cost}[args.what](args)
+    info = benchdoc.capture(doc=args.doc)
+    lines = {"stand-in": stand_in, "suite": suite, "cost": cost}[args.what](args)
+    benchdoc.write(args.doc, SECTIONS[args.what], info, NOTES[args.what], "\n".join(lines))
+
+
+SECTIONS = {"stand-in": "initialiser-stand-in", "suite": "initialiser-suite", "cost": "initialiser-cost"}
+NOTES = {
+    "stand-in": "Good stand-in: GT cameras with focal ±3 %, rotations 1°, translation directions 2°; bad: focal 30 %, "
+    'rotations 10°. KITTI runs with `sfm.intrinsics = "estimate"`.',
+    "suite": 'The `make run` suite through ingest → sfm, without an initialiser and with `sfm.initialiser = "vggt"`.',
+    "cost": "One forward pass of the cameras-only path (aggregator and camera head) on random weights; VGGT at 518 px "
+    "wide, VGGT-Ω at 518 × 392 pixels.",
+}
 
 
 if __name__ == "__main__":

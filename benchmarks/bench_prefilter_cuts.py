@@ -6,7 +6,8 @@ Strecha) encoded as 10 fps lossless H.264 at most 640 px on the longest side. Ea
 untimed; the prefilter stage's ``process`` is timed. Prints per clip: frames, seconds, classification,
 reason code (when the stage writes one) and cut frames; then the mean seconds per clip of each group.
 
-Usage: python benchmarks/bench_prefilter_cuts.py [--keep DIR] [--json]
+Usage: python benchmarks/bench_prefilter_cuts.py [--keep DIR] [--json] [--doc PATH]   (``--doc``: section
+``prefilter-cuts`` of PATH)
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import tempfile
 import time
 import tomllib
 from pathlib import Path
+
+from annotate import benchdoc
 
 ROOT = Path(__file__).resolve().parents[1]
 SEQUENCES = {
@@ -90,13 +93,26 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--keep", type=Path, default=None, help="render and encode into DIR (reused when rerun)")
     ap.add_argument("--json", action="store_true")
+    benchdoc.add_argument(ap)
     args = ap.parse_args()
+    info = benchdoc.capture(doc=args.doc)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp)
         results = []
         for group, name, source in prepare(out):
             with tempfile.TemporaryDirectory() as work:
                 results.append(bench(group, name, source, Path(work)))
+    means = {}  # group -> (mean seconds per clip, clips)
+    for group in ("suite", "real"):
+        times = [r["prefilter_s"] for r in results if r["group"] == group]
+        if times:
+            means[group] = (sum(times) / len(times), len(times))
+    mean = "Mean prefilter seconds per clip: " + ", ".join(f"{g} {m:.2f} ({n} clips)" for g, (m, n) in means.items())
+    header = ("group", "source", "frames", "seconds", "verdict", "reason code", "cut frames")
+    rows = [(r["group"], f"`{r['source']}`", r["frames"], f"{r['prefilter_s']:.2f}", r["verdict"],
+             f"`{r['reason_code']}`" if r["reason_code"] else "–", ", ".join(map(str, r["cut_frames"])) or "–")
+            for r in results]  # fmt: skip
+    benchdoc.write(args.doc, "prefilter-cuts", info, mean + ".", benchdoc.table(header, rows))
     if args.json:
         sys.stdout.write(json.dumps(results, indent=1) + "\n")
         return 0
@@ -106,13 +122,7 @@ def main() -> int:
             f"{r['group']:5s} {r['source']:22s} {r['frames']:6d} {r['prefilter_s']:7.2f}  {r['verdict']:11s} "
             f"{r['reason_code'] or '-':28s} {r['cut_frames']}"
         )
-    for group in ("suite", "real"):
-        times = [r["prefilter_s"] for r in results if r["group"] == group]
-        if times:
-            lines.append(
-                f"mean prefilter seconds per clip, {group}: {sum(times) / len(times):.2f} ({len(times)} clips)"
-            )
-    sys.stdout.write("\n".join(lines) + "\n")
+    sys.stdout.write("\n".join([*lines, mean]) + "\n")
     return 0
 
 

@@ -1,17 +1,21 @@
 """Prefilter (heuristic) and masks (motion) seconds per clip on the shared videos and GT sequences,
 default configs, after an untimed ingest of each source.
 
-Usage: python benchmarks/bench_prefilter_masks.py [--json]
+Usage: python benchmarks/bench_prefilter_masks.py [--json] [--doc PATH]   (``--doc``: section
+``prefilter-masks`` of PATH)
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from annotate import benchdoc
 
 SOURCES = [
     "video_shot_cuts_bikes/bikes.mp4",
@@ -55,6 +59,11 @@ def bench(source: Path, root: Path) -> dict:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true")
+    benchdoc.add_argument(ap)
+    args = ap.parse_args()
+    info = benchdoc.capture(doc=args.doc)
     results = []
     for rel in SOURCES:
         src = shared_data() / rel
@@ -62,7 +71,16 @@ def main() -> None:
             continue
         with tempfile.TemporaryDirectory() as tmp:
             results.append(bench(src, Path(tmp)))
-    if "--json" in sys.argv:
+    tot = len(results) or 1
+    mean = (
+        f"mean per clip: prefilter {sum(r['prefilter_s'] for r in results) / tot:.2f} s, "
+        f"masks {sum(r['masks_s'] for r in results) / tot:.2f} s"
+    )
+    header = ("source", "frames", "prefilter s", "masks s", "verdict", "masked share")
+    rows = [(f"`{r['source']}`", r["frames"], f"{r['prefilter_s']:.2f}", f"{r['masks_s']:.2f}", r["verdict"], f"{r['masked']:.3f}")
+            for r in results]  # fmt: skip
+    benchdoc.write(args.doc, "prefilter-masks", info, f"Default configs; {mean}.", benchdoc.table(header, rows))
+    if args.json:
         sys.stdout.write(json.dumps(results, indent=1) + "\n")
         return
     lines = [f"{'source':45s} {'frames':>6s} {'prefilter s':>11s} {'masks s':>8s}  verdict / masked"]
@@ -70,11 +88,7 @@ def main() -> None:
         lines.append(
             f"{r['source']:45s} {r['frames']:6d} {r['prefilter_s']:11.2f} {r['masks_s']:8.2f}  {r['verdict']} / {r['masked']:.3f}"
         )
-    tot = len(results) or 1
-    lines.append(
-        f"mean per clip: prefilter {sum(r['prefilter_s'] for r in results) / tot:.2f} s, "
-        f"masks {sum(r['masks_s'] for r in results) / tot:.2f} s"
-    )
+    lines.append(mean)
     sys.stdout.write("\n".join(lines) + "\n")
 
 

@@ -10,6 +10,8 @@ frames (unregistered frames count as failures) and ``f``, the median focal-lengt
 frames, percent. ``--scaling`` times the matches stage alone on one synthetic clip at 50, 100 and 200 frames.
 
 Usage: python benchmarks/bench_sfm.py [--clips NAME,...] [--scaling] [--skip-baselines] [--json] [--set KEY=VALUE]
+[--doc PATH [--section NAME]]. ``--doc``: the clips' table goes into section NAME (default ``sfm-baselines``)
+of PATH, the ``--scaling`` table into ``sfm-scaling``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from annotate import benchdoc  # noqa: E402
+
 REAL = {
     "strecha_fountain_p11": ("images", {}),
     "middlebury_mvs_temple_sparse_ring": ("images", {"sfm": {"min_fov_deg": 20.0}}),
@@ -41,6 +45,8 @@ SYNTH = ("static-orbit", "static-forward", "static-wide", "dynamic-people")
 #: photo collections without GT (photos of several sizes: one camera per photo everywhere); scored by the
 #: registered share only. The telephoto photos fail the paper's 30 deg FoV bound, so it is lowered.
 COLLECTIONS = {"multiview_sacre_coeur_hloc": ("mapping", {"sfm": {"min_fov_deg": 15.0}})}
+#: the clip set ``--clips`` runs by default, and what the name ``default`` stands for in it
+DEFAULT_CLIPS = (*SYNTH, *REAL, *COLLECTIONS)
 
 
 def shared_data() -> Path:
@@ -308,17 +314,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
         "--clips",
-        default=",".join((*SYNTH, *REAL, *COLLECTIONS)),
+        default="default",
         help="synthetic presets (rendered into a temp dir; static-orbit@200 renders 200 frames and keeps every one; "
         "static-orbit~2 renders seed 2 instead of 0) or shared-data cases; the Sacre-Coeur photo collection (no GT: "
-        "registered share only, AUC printed as nan) runs with one camera per photo in every column",
+        "registered share only, AUC printed as nan) runs with one camera per photo in every column; "
+        f"'default' stands for {','.join(DEFAULT_CLIPS)}",
     )
     ap.add_argument("--scaling", action="store_true")
     ap.add_argument("--skip-baselines", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep", type=Path, default=None, help="work in this directory and keep it (default: a temp dir)")
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=JSON", help="override one of our settings")
+    benchdoc.add_argument(ap)
+    ap.add_argument("--section", default="sfm-baselines", help="the section of --doc the clips' table goes into")
     args = ap.parse_args(argv)
+    info = benchdoc.capture(None if argv is None else benchdoc.command_line([sys.argv[0], *argv]), args.doc)
     from stages.common.colmap_logs import route_colmap_logs
 
     route_colmap_logs()  # the pycolmap baselines log here: errors only, no glog files under /tmp
@@ -331,7 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-sfm-") as t:
         tmp = Path(t) if args.keep is None else args.keep
         tmp.mkdir(parents=True, exist_ok=True)
-        for name in [c for c in args.clips.split(",") if c]:
+        names = [n for c in args.clips.split(",") if c for n in (DEFAULT_CLIPS if c == "default" else (c,))]
+        for name in names:
             if name in COLLECTIONS:
                 folder, cfg = COLLECTIONS[name]
                 src, gt = shared_data() / name / folder, None
@@ -363,7 +374,53 @@ def main(argv: list[str] | None = None) -> int:
                     )
     if args.json:
         print(json.dumps(results, indent=1, default=str))
+    if results["clips"]:
+        benchdoc.write(args.doc, args.section, info, CLIPS_NOTE, clips_table(results["clips"]))
+    if args.scaling:
+        rows = [(s["frames"], f"{s['pairs']:,}", f"{s['seconds']:.1f}", f"{s['seconds_per_frame']:.2f}")
+                for s in results["scaling"]]  # fmt: skip
+        benchdoc.write(args.doc, "sfm-scaling", info, SCALING_NOTE,
+                       benchdoc.table(("frames", "pairs", "seconds", "seconds a frame"), rows))  # fmt: skip
     return 0
+
+
+CLIPS_NOTE = (
+    "Cells: seconds (ours: matches + sfm; the baselines: extraction, matching and mapping), AUC@3 / AUC@30, `f`, "
+    "and the share of frames registered where it is below 1; without GT, the frames registered."
+)
+SCALING_NOTE = "The matches stage alone on 50 / 100 / 200 frames of one `static-orbit` render."
+
+
+def _cell(v: object, frames: int) -> str:
+    """One column of a clip's result as the table's cell."""
+    if not isinstance(v, dict):
+        return "not run (no `colmap` on PATH)" if v is not None else "–"
+    if v["auc3"] != v["auc3"]:  # nan: no GT, the frames registered only
+        return f"{v['seconds']:.1f} s, {round(v['registered'] * frames)} of {frames} registered"
+    out = f"{v['seconds']:.1f} s, {v['auc3']:.1f} / {v['auc30']:.1f}"
+    if v["focal_err_pct"] == v["focal_err_pct"]:
+        out += f", f {v['focal_err_pct']:.2f} %"
+    return out + (f" ({100 * v['registered']:.0f} % reg.)" if v["registered"] < 1 else "")
+
+
+def clips_table(clips: list[dict]) -> str:
+    header = ("clip", "frames", "ours", "our verdict", "pycolmap incremental", "pycolmap global", "COLMAP CLI")
+    rows = []
+    for r in clips:
+        ours = r["ours"]
+        verdict = (
+            f"{ours['status']} ({ours['mapper']})"
+            if ours["status"] == "ok"
+            else f"**{ours['status']}** ({ours['reason']})"
+        )
+        name = f"`{r['clip']}`" + (
+            " (input calibration, given to the baselines too)" if r.get("baselines_calibrated") else ""
+        )
+        cells = [
+            _cell(r.get(k), r["frames"]) for k in ("ours", "pycolmap_incremental", "pycolmap_global", "colmap_cli")
+        ]
+        rows.append((name, r["frames"], cells[0], verdict, *cells[1:]))
+    return benchdoc.table(header, rows)
 
 
 def format_row(r: dict) -> str:

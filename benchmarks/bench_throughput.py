@@ -11,14 +11,13 @@ pose-uncertainty check), and 12 clips of 8 frames at 128x96 (most of which sfm r
 shared machine wall time and CPU use depend on the load (``uptime``): the CPU use is the share the run got.
 
     python benchmarks/bench_throughput.py [--quick] [--executors local,ray] [--cases long,corpus] [-j 2] [--out DIR]
+        [--doc PATH]   (``--doc``: the table goes into section ``throughput`` of PATH)
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -33,6 +32,7 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from annotate import benchdoc  # noqa: E402
 from manifests.parquet_io import read_latest  # noqa: E402
 from stages.registry import load_builtin_stages  # noqa: E402
 
@@ -195,19 +195,6 @@ def corpus_inputs(out: Path, frames: int, size: tuple[int, int]) -> tuple[Path, 
     return lst, cfg
 
 
-def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem = psutil.virtual_memory().total / 2**30
-    return f"{psutil.cpu_count()} cores ({model}), {mem:.0f} GB"
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a 32-frame synthetic long clip, 12 clips of 8 frames")
@@ -218,14 +205,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--corpus-size", default="320x240", help="corpus frame size WxH (default 320x240)")
     ap.add_argument("--sample", type=float, default=0.5, help="CPU sampling period, seconds (default 0.5)")
     ap.add_argument("--out", type=Path, help="inputs and workdirs (default: a temporary folder)")
+    benchdoc.add_argument(ap)
     args = ap.parse_args(argv)
+    info = benchdoc.capture(None if argv is None else benchdoc.command_line([sys.argv[0], *argv]), args.doc)
     load_builtin_stages()  # their manifest schemas
     if args.quick:
         args.corpus_frames, args.corpus_size = 8, "128x96"
     size = tuple(int(x) for x in args.corpus_size.split("x"))
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-throughput-"))
     out.mkdir(parents=True, exist_ok=True)
-    load0 = os.getloadavg()[0]
     results = []
     for case in args.cases.split(","):
         if case == "long":
@@ -240,11 +228,12 @@ def main(argv: list[str] | None = None) -> None:
                 shutil.rmtree(workdir)
             results.append(run_case(case, executor, inputs, config, workdir, args))
             print(table(results[-1:]), flush=True)
-    print()
-    print(f"Command: python benchmarks/bench_throughput.py {' '.join(argv if argv is not None else sys.argv[1:])}")
-    print(f"Machine: {machine()}; load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.")
-    print(f"Date: {dt.date.today().isoformat()}. Shares: of the summed task seconds.\n")
-    print(table(results))
+    note = (
+        f"Load average at the end: {os.getloadavg()[0]:.1f}. CPU use: busy core-seconds of the run's process tree over "
+        "wall seconds, over the run and while a clip is in mvs. Shares: of the summed task seconds."
+    )
+    print(f"\n{info.heading()}\n\n{note}\n\n{table(results)}")
+    benchdoc.write(args.doc, "throughput", info, note, table(results))
 
 
 if __name__ == "__main__":

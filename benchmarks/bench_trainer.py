@@ -2,12 +2,13 @@
 score it on held-out scenes with `annotate eval`, beside the untrained model and a constant predictor.
 
     python benchmarks/bench_trainer.py [--budget-min 30 | --steps 3000] [--seeds 25] [--heldout 3]
-        [--export sample/work/export]
+        [--export sample/work/export] [--doc PATH]
 
 Training scenes: every static and dynamic preset of `annotate synth` at seeds 0..seeds-1 (9 presets x seeds
 scenes, 8 frames at 128x96); held-out scenes: the same presets at seeds 1000.. (other worlds). The constant
 predictor puts every camera at identity rotation and the origin (translation direction undefined, so its
-AUC is that of identity rotations), the median training focal length, and depth 1 everywhere.
+AUC is that of identity rotations), the median training focal length, and depth 1 everywhere. ``--doc``: the
+table goes into section ``trainer`` of PATH.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from annotate import benchdoc
 from annotate.synth.writer import synth_clip
 from annotate.trainer.batches import open_root
 from stages.common.layout import Scene, read_scene, write_scene
@@ -86,7 +88,9 @@ def main() -> None:
     parser.add_argument("--export", type=Path, default=Path("sample/work/export"))
     parser.add_argument("--pixel-area", type=int, default=96 * 128)
     parser.add_argument("--lr", type=float, default=2e-4, help="peak learning rate")
+    benchdoc.add_argument(parser)
     args = parser.parse_args()
+    info = benchdoc.capture(doc=args.doc)
     t0 = time.perf_counter()
     train_roots = render(args.work / "train", range(args.seeds))
     held = render(args.work / "heldout", range(1000, 1000 + args.heldout))
@@ -95,9 +99,10 @@ def main() -> None:
     data = []
     for r in train_roots:
         data += ["--data", f"{r}:{0.8 / len(train_roots)}"]
-    if args.export.is_dir() and len(open_root(args.export).scene_names()):
+    exported = len(open_root(args.export).scene_names()) if args.export.is_dir() else 0
+    if exported:
         data += ["--data", f"{args.export}:0.2"]
-        print(f"pipeline-exported scenes: {len(open_root(args.export).scene_names())} from {args.export}")
+        print(f"pipeline-exported scenes: {exported} from {args.export}")
     else:
         print(f"no pipeline export at {args.export}: synthetic scenes only")
     run = args.work / "run"
@@ -137,14 +142,16 @@ def main() -> None:
         constant_predictions(g, pred, focal)
         lines += annotate("eval", "--pred", str(pred), "--gt", str(g), "--json")
     results["constant"] = mean_scores(lines)
-    print(f"\n`tiny`, {steps} steps in {train_s / 60:.1f} min on this machine, "
-          f"{args.pixel_area} px per frame, 2-8 frames per sample, peak lr {args.lr}\n")  # fmt: skip
-    print("| model | held-out scenes | AUC@3 | AUC@30 | δ<1.25 % | focal error % |")
-    print("|---|---|---|---|---|---|")
-    for label, r in results.items():
-        print(f"| {label} | {r['scenes']} | {r['auc3']:.1f} | {r['auc30']:.1f} | {r['delta125']:.1f} | "
-              f"{r['focal_error_pct']:.1f} |")  # fmt: skip
+    summary = (f"`tiny`, {steps} steps in {train_s / 60:.1f} min, {args.pixel_area} px per frame, 2-8 frames per "
+               f"sample, peak lr {args.lr}; {len(train_roots) * len(PRESETS)} synthetic training scenes (weight 0.8), "
+               f"{exported} exported by the pipeline{' (weight 0.2)' if exported else ''}.")  # fmt: skip
+    header = ("model", "held-out scenes", "AUC@3", "AUC@30", "δ<1.25 %", "focal error %")
+    rows = [(label, r["scenes"], f"{r['auc3']:.1f}", f"{r['auc30']:.1f}", f"{r['delta125']:.1f}",
+             f"{r['focal_error_pct']:.1f}") for label, r in results.items()]  # fmt: skip
+    table = benchdoc.table(header, rows)
+    print(f"\n{summary}\n\n{table}")
     print(f"\n({(time.perf_counter() - t0) / 60:.1f} min in all)")
+    benchdoc.write(args.doc, "trainer", info, summary, table)
 
 
 if __name__ == "__main__":
