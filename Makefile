@@ -49,7 +49,7 @@ docs: $(STAMP) ## regenerate docs/configuration.md from the stage configs
 
 classifier: $(STAMP) ## build the quality corpus (resumable; hours on 2 cores), retrain and ship the default model
 	OMP_NUM_THREADS=1 $(BIN)/annotate classifier corpus $(CORPUS) -j 1 --perturbed 3
-	OMP_NUM_THREADS=1 $(BIN)/annotate classifier fit $(CORPUS)/corpus.parquet --augmented --doc docs/benchmarks.md
+	OMP_NUM_THREADS=1 $(BIN)/annotate classifier fit $(CORPUS)/corpus.parquet --augmented --min-recall 0.95 --doc docs/benchmarks.md
 
 clean: ## remove the sample data and caches (keeps .venv)
 	rm -rf $(SAMPLE) .pytest_cache .ruff_cache
