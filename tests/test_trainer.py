@@ -78,6 +78,20 @@ def test_batches_follow_the_sample_settings_and_the_step_alone(synth_root):
     assert bool((a["depth"][~a["valid"]] == 0).all())
 
 
+def test_crops_keep_the_principal_point_at_the_image_centre(synth_root):
+    def batches(**kw):
+        maker = BatchMaker([(synth_root, 1.0)], SampleConfig(frames=(3, 3), pixel_area=48 * 96, **kw), seed=1)
+        return [maker.batch(step, [0]) for step in range(6)]
+
+    def pp_offsets(bs):  # pixels from the image centre, per step
+        return [float((b["intrinsics"][0, :, :2, 2] - torch.tensor(b["images"].shape[-1:-3:-1]) / 2).abs().max())
+                for b in bs]  # fmt: skip
+
+    plain = batches()
+    assert max(pp_offsets(plain)) <= 1.0  # centred on the principal point, to the crop's whole-pixel offset
+    assert max(pp_offsets(batches(random_crop=True))) > 4.0  # random placement moves it
+
+
 def test_a_killed_run_resumes_to_the_same_parameters(synth_root, tmp_path):
     args = ["train", "--data", str(synth_root), *SMALL, "--set", "steps=6", "--set", "checkpoint_every=2"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

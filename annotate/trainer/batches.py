@@ -35,6 +35,9 @@ class SampleConfig:
     """Range of H/W drawn for each step (the paper's [0.33, 1.33])."""
     patch: int = 16
     """H and W are multiples of this."""
+    random_crop: bool = False
+    """With ``augment``, crops are placed at random, which moves the principal point off the image centre
+    that the camera encoding assumes; False: every crop is centred on the frame's principal point."""
     window: int = 2
     """Without a ranking, frames come from a local temporal window of ``window`` times the frame count."""
     color_jitter: tuple[float, float, float, float] = (0.5, 0.5, 0.5, 0.1)
@@ -99,8 +102,14 @@ def choose_frames(
     return [anchor, *sorted(int(i) for i in others)]
 
 
-def crop_resize(scene: SceneDict, hw: tuple[int, int], rng: np.random.Generator, jitter: bool) -> dict[str, np.ndarray]:
-    """Crop every frame to the aspect of ``hw`` (randomly placed when ``jitter``) and resize to ``hw``."""
+def crop_resize(
+    scene: SceneDict,
+    hw: tuple[int, int],
+    rng: np.random.Generator,
+    random_place: bool = False,
+) -> dict[str, np.ndarray]:
+    """Crop every frame to the aspect of ``hw``, centred on its principal point (clamped to the frame) or
+    placed at random with ``random_place``, and resize to ``hw``."""
     h, w = hw
     images, depths, valid, ks = [], [], [], []
     k_all = to_half_pixel(scene["intrinsics"])
@@ -108,8 +117,12 @@ def crop_resize(scene: SceneDict, hw: tuple[int, int], rng: np.random.Generator,
         ih, iw = img.shape[:2]
         scale = max(h / ih, w / iw)
         ch, cw = min(ih, round(h / scale)), min(iw, round(w / scale))
-        y0 = int(rng.integers(0, ih - ch + 1)) if jitter else (ih - ch) // 2
-        x0 = int(rng.integers(0, iw - cw + 1)) if jitter else (iw - cw) // 2
+        if random_place:
+            y0, x0 = int(rng.integers(0, ih - ch + 1)), int(rng.integers(0, iw - cw + 1))
+        else:
+            cx, cy = k_all[f][0, 2], k_all[f][1, 2]
+            y0 = min(max(math.floor(cy - ch / 2), 0), ih - ch)
+            x0 = min(max(math.floor(cx - cw / 2), 0), iw - cw)
         sx, sy = w / cw, h / ch
         images.append(cv2.resize(img[y0 : y0 + ch, x0 : x0 + cw], (w, h), interpolation=cv2.INTER_AREA))
         d = scene["depths"][f][y0 : y0 + ch, x0 : x0 + cw] if scene["depths"] is not None else np.zeros((ch, cw))
@@ -194,7 +207,7 @@ class BatchMaker:
         name = self.names[root][int(rng.integers(len(self.names[root])))]
         scene = self.sources[root].load(name)
         scene = select_views(scene, choose_frames(scene, frames, self.cfg.window, rng, self.cfg.random_anchor))
-        arrays = crop_resize(scene, hw, rng, jitter=self.cfg.augment)
+        arrays = crop_resize(scene, hw, rng, random_place=self.cfg.augment and self.cfg.random_crop)
         images = torch.from_numpy(arrays["images"]).permute(0, 3, 1, 2).float() / 255.0
         valid = torch.from_numpy(arrays["valid"])
         if self.cfg.augment:
