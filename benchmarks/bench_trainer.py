@@ -2,26 +2,35 @@
 score it on held-out scenes with `annotate eval`, beside the untrained model and a constant predictor.
 
     python benchmarks/bench_trainer.py [--budget-min 30 | --steps 3000] [--seeds 25] [--heldout 3]
-        [--export sample/work/export]
+        [--export sample/work/export] [--focal-spread 1.414]
 
 Training scenes: every static and dynamic preset of `annotate synth` at seeds 0..seeds-1 (9 presets x seeds
-scenes, 8 frames at 128x96); held-out scenes: the same presets at seeds 1000.. (other worlds). The constant
-predictor puts every camera at identity rotation and the origin (translation direction undefined, so its
-AUC is that of identity rotations), the median training focal length, and depth 1 everywhere.
+scenes, 8 frames at 128x96); held-out scenes: the same presets at seeds 1000.. (other worlds). Each scene's
+lens has the preset's focal length times a factor drawn log-uniformly from [1/spread, spread] for its seed
+and preset (a zoom keeps its ratio), so the focal length is something to infer from the images; spread 1
+renders the presets' own lenses. The constant predictor puts every camera at identity rotation and the
+origin (translation direction undefined, so its AUC is that of identity rotations), the median training
+focal length, and depth 1 everywhere.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-from annotate.synth.writer import synth_clip
+from annotate.synth.clip import render_preset
+from annotate.synth.presets import Preset, get_preset
+from annotate.synth.trajectories import Lens
+from annotate.synth.writer import clip_paths, is_complete, write_clip
 from annotate.trainer.batches import open_root
 from stages.common.layout import Scene, read_scene, write_scene
 
@@ -33,12 +42,40 @@ SIZE = (128, 96)
 FRAMES = 8
 
 
-def render(root: Path, seeds: range) -> list[Path]:
+def focal_factor(seed: int, name: str, spread: float) -> float:
+    """The lens factor of one scene: log-uniform in [1/spread, spread], a function of (seed, preset)."""
+    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+    return float(spread ** rng.uniform(-1.0, 1.0))
+
+
+def with_focal(p: Preset, factor: float) -> Preset:
+    """``p`` with every shot's focal length times ``factor`` (same name, so the same worlds and paths)."""
+
+    def hfov(deg: float) -> float:
+        return math.degrees(2 * math.atan(math.tan(math.radians(deg) / 2) / factor))
+
+    shots = tuple(dataclasses.replace(s, lens=Lens(hfov(s.lens.hfov0_deg), hfov(s.lens.hfov1_deg))) for s in p.shots)
+    return dataclasses.replace(p, shots=shots)
+
+
+def _has_focal(out: Path, name: str, fx: float) -> bool:
+    """A complete clip whose first frame has focal length ``fx`` pixels (to 1e-6)."""
+    if not is_complete(out, name):
+        return False
+    gt = read_scene(clip_paths(out, name).gt, load_images=False)
+    return abs(float(gt.intrinsics[0, 0, 0]) - fx) < 1e-6 * fx
+
+
+def render(root: Path, seeds: range, spread: float) -> list[Path]:
+    """One folder ``root/seed-NNNN`` of the presets per seed; clips already there with the same lens are kept."""
     roots = []
     for seed in seeds:
         out = root / f"seed-{seed:04d}"
         for name in PRESETS:
-            synth_clip(out, name, seed=seed, n_frames=FRAMES, size=SIZE)
+            p = with_focal(get_preset(name), focal_factor(seed, name, spread))
+            fx = float(p.shots[0].lens.intrinsics(0.0, *SIZE)[0, 0])
+            if not _has_focal(out, name, fx):
+                write_clip(out, render_preset(p, seed=seed, n_frames=FRAMES, size=SIZE))
         roots.append(out)
     return roots
 
@@ -86,10 +123,13 @@ def main() -> None:
     parser.add_argument("--export", type=Path, default=Path("sample/work/export"))
     parser.add_argument("--pixel-area", type=int, default=96 * 128)
     parser.add_argument("--lr", type=float, default=2e-4, help="peak learning rate")
+    parser.add_argument(
+        "--focal-spread", type=float, default=math.sqrt(2), help="lens factors log-uniform in [1/spread, spread]"
+    )
     args = parser.parse_args()
     t0 = time.perf_counter()
-    train_roots = render(args.work / "train", range(args.seeds))
-    held = render(args.work / "heldout", range(1000, 1000 + args.heldout))
+    train_roots = render(args.work / "train", range(args.seeds), args.focal_spread)
+    held = render(args.work / "heldout", range(1000, 1000 + args.heldout), args.focal_spread)
     print(f"rendered {len(train_roots) * len(PRESETS)} training and {len(held) * len(PRESETS)} held-out scenes "
           f"in {time.perf_counter() - t0:.0f} s")  # fmt: skip
     data = []
@@ -120,7 +160,7 @@ def main() -> None:
     steps = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["step"]
     gt_dirs = [r / "gt" for r in held]
     focal = float(np.median([read_scene(d, load_images=False).intrinsics[:, 0, 0].mean()
-                             for r in train_roots[:5] for d in sorted((r / "gt").iterdir())]))  # fmt: skip
+                             for r in train_roots for d in sorted((r / "gt").iterdir())]))  # fmt: skip
     results = {}
     for label, ckpt in (("trained", run), ("untrained", untrained)):
         ck = sorted((ckpt / "checkpoints").glob("step-*"))[-1]
@@ -138,7 +178,8 @@ def main() -> None:
         lines += annotate("eval", "--pred", str(pred), "--gt", str(g), "--json")
     results["constant"] = mean_scores(lines)
     print(f"\n`tiny`, {steps} steps in {train_s / 60:.1f} min on this machine, "
-          f"{args.pixel_area} px per frame, 2-8 frames per sample, peak lr {args.lr}\n")  # fmt: skip
+          f"{args.pixel_area} px per frame, 2-8 frames per sample, peak lr {args.lr}, "
+          f"lens factors in [1/{args.focal_spread:.3g}, {args.focal_spread:.3g}]\n")  # fmt: skip
     print("| model | held-out scenes | AUC@3 | AUC@30 | δ<1.25 % | focal error % |")
     print("|---|---|---|---|---|---|")
     for label, r in results.items():
