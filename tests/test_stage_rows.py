@@ -51,7 +51,7 @@ CASES = {
 
 def run_probe(tmp_path, case: str, columns: dict) -> dict:
     stage = RowProbe(RowProbeConfig(columns=json.dumps(columns)))
-    clip = ClipInput(clip_id=f"clip-{case.replace(' ', '-')}", source=f"/videos/{case}.mp4")
+    clip = ClipInput(clip_id=f"clip-{case.replace(' ', '-')}", source=str(tmp_path / f"{case}.mp4"))
     return execute(Task(clip, stage, config_hash=f"h-{case.replace(' ', '-')}", workdir=str(tmp_path)))
 
 
